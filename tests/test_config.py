@@ -10,7 +10,8 @@ from sg_stereo import SGConfig
 def test_defaults_follow_the_paper():
     c = SGConfig()
     assert (c.sigma, c.sg_lambda, c.d_ext, c.interpolation, c.loss, c.max_disp) == (0.5, 0.5, 16, "bilinear", "sg", 192)
-    assert c.num_bins == 56 and c.shift0 == -4
+    assert c.num_bins == 56
+    assert c.shift0 == -4
     assert SGConfig(d_ext=0).num_bins == 48
 
 

@@ -35,7 +35,8 @@ def test_pfm_roundtrip_exact(tmp_path, little_endian, channels):
     head = path.read_bytes()[:2]
     assert head == (b"Pf" if channels == 1 else b"PF")
     out = read_pfm(path)
-    assert out.dtype == np.float32 and out.shape == shape
+    assert out.dtype == np.float32
+    assert out.shape == shape
     assert out.dtype.byteorder in ("=", "|", "<" if np.little_endian else ">")
     np.testing.assert_array_equal(out, arr)
     assert read_pfm_header(path) == (5, 7, channels)
@@ -102,7 +103,8 @@ def test_kitti_disparity_roundtrip(tmp_path):
     stored = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     assert stored.dtype == np.uint16
     d, v = read_kitti_disparity(path)
-    assert d.dtype == np.float32 and v.dtype == bool
+    assert d.dtype == np.float32
+    assert v.dtype == bool
     expect_valid = np.ones((6, 9), bool)
     expect_valid[0, 0] = expect_valid[1, 1] = expect_valid[2, 2] = False
     np.testing.assert_array_equal(v, expect_valid)
@@ -144,8 +146,10 @@ def test_read_image_rgb_order_and_gray(tmp_path):
     p = tmp_path / "c.png"
     cv2.imwrite(str(p), bgr)
     img = read_image(p)
-    assert img.shape == (3, 4, 3) and img.dtype == np.uint8
-    assert (img[..., 0] == 200).all() and (img[..., 2] == 10).all()
+    assert img.shape == (3, 4, 3)
+    assert img.dtype == np.uint8
+    assert (img[..., 0] == 200).all()
+    assert (img[..., 2] == 10).all()
     g = tmp_path / "g.png"
     gray = np.arange(12, dtype=np.uint8).reshape(3, 4)
     cv2.imwrite(str(g), gray)

@@ -80,7 +80,8 @@ def test_sceneflow_train_test_read_back(sceneflow_tree):
     root, truth = sceneflow_tree
     train = load_sceneflow(root, "train")
     test = load_sceneflow(root, "test")
-    assert len(train) == 3 + 2 + 3 and len(test) == 3
+    assert len(train) == 3 + 2 + 3
+    assert len(test) == 3
     assert names(train) == [  # FlyingThings3D TRAIN, Monkaa, Driving; sorted within each
         "FlyingThings3D/TRAIN/A/0000/0006", "FlyingThings3D/TRAIN/A/0000/0007", "FlyingThings3D/TRAIN/B/0001/0006",
         "Monkaa/a_rain_of_stones_x2/0000", "Monkaa/a_rain_of_stones_x2/0001",
@@ -94,14 +95,18 @@ def test_sceneflow_train_test_read_back(sceneflow_tree):
         for i in range(len(ds)):
             s = ds[i]
             t = truth[s["name"]]
-            assert s["left"].dtype == torch.uint8 and s["left"].shape == (3, H, W)
+            assert s["left"].dtype == torch.uint8
+            assert s["left"].shape == (3, H, W)
             np.testing.assert_array_equal(s["left"].permute(1, 2, 0).numpy(), t["left"])
             np.testing.assert_array_equal(s["right"].permute(1, 2, 0).numpy(), t["right"])
-            assert s["disparity"].dtype == torch.float32 and s["disparity"].shape == (H, W)
+            assert s["disparity"].dtype == torch.float32
+            assert s["disparity"].shape == (H, W)
             np.testing.assert_array_equal(s["disparity"].numpy(), t["disparity"])  # raw values kept
             d = t["disparity"]
             np.testing.assert_array_equal(s["valid"].numpy(), (d > 0) & (d < 192))
-            assert s["valid"][0, 1] and not s["valid"][0, 2] and not s["valid"][0, 0]
+            assert s["valid"][0, 1]
+            assert not s["valid"][0, 2]
+            assert not s["valid"][0, 0]
 
 
 def test_sceneflow_arrow_holds_paths_only(sceneflow_tree):
@@ -155,7 +160,8 @@ def test_sceneflow_list_file(sceneflow_tree, tmp_path):
     bad.write_text(lines[0].replace("0008.pfm", "9999.pfm") + "\n")
     with pytest.raises(StereoDataError, match="missing file") as e:
         load_sceneflow(root, list_file=bad)
-    assert "9999.pfm" in str(e.value) and str(bad) in str(e.value)
+    assert "9999.pfm" in str(e.value)
+    assert str(bad) in str(e.value)
 
 
 # ------------------------------------------------------------------------------ bad SceneFlow
@@ -271,7 +277,9 @@ def test_kitti2015_splits_and_values(tmp_path):
     both = load_kitti(tmp_path, 2015, "trainval")
     test = load_kitti(tmp_path, 2015, "test")
     assert names(val) == ["000001_10", "000006_10", "000187_10"]
-    assert len(train) == len(ids) - 3 and len(both) == len(ids) and len(test) == 2
+    assert len(train) == len(ids) - 3
+    assert len(both) == len(ids)
+    assert len(test) == 2
     assert set(names(train)).isdisjoint(names(val))
     assert {1, 6, 187} <= set(KITTI2015_VAL_IDS)
     for i in range(len(both)):
@@ -336,7 +344,8 @@ def test_kitti_mix(tmp_path):
     ds = build_dataset("kitti-mix", tmp_path, "trainval")
     assert len(ds) == 4
     batch = collate([ds[i] for i in range(4)])
-    assert batch["disparity"].shape == (4, H, W) and "obj_map" not in batch
+    assert batch["disparity"].shape == (4, H, W)
+    assert "obj_map" not in batch
     assert len(build_dataset("kitti-mix", (tmp_path / "kitti2012", tmp_path / "kitti2015"), "val")) == 2
 
 
@@ -385,13 +394,16 @@ def test_train_transform_through_loader_and_dataloader(sceneflow_tree):
     root, _ = sceneflow_tree
     ds = load_sceneflow(root, "test", transform=StereoTransform(crop_size=(8, 16), seed=1))
     s = ds[0]
-    assert s["left"].dtype == torch.float32 and s["left"].shape == (3, 8, 16)
-    assert s["disparity"].shape == (8, 16) and s["valid"].dtype == torch.bool
+    assert s["left"].dtype == torch.float32
+    assert s["left"].shape == (3, 8, 16)
+    assert s["disparity"].shape == (8, 16)
+    assert s["valid"].dtype == torch.bool
     plain = with_sample_transform(ds, None)
     assert plain[0]["left"].dtype == torch.uint8
     loader = torch.utils.data.DataLoader(ds, batch_size=3, collate_fn=collate)
     batch = next(iter(loader))
-    assert batch["left"].shape == (3, 3, 8, 16) and len(batch["name"]) == 3
+    assert batch["left"].shape == (3, 3, 8, 16)
+    assert len(batch["name"]) == 3
     # the decoder + transform survive pickling into worker processes
     loader = torch.utils.data.DataLoader(ds, batch_size=1, num_workers=2, collate_fn=collate)
     got = [b["name"][0] for b in loader]

@@ -101,7 +101,8 @@ def test_kitti2015_metrics_match_hand_computation(tmp_path):
     result = evaluate(PlantedPredictor(preds), ds, dataset_name="kitti2015", save_kitti_submission=sub)
     assert result["masks"] == ["all", "noc", "all_bg", "all_fg", "noc_bg", "noc_fg"]
     img0, img1 = result["per_image"]
-    assert img0["name"] == "000000_10" and (img0["height"], img0["width"]) == (4, 6)
+    assert img0["name"] == "000000_10"
+    assert (img0["height"], img0["width"]) == (4, 6)
 
     # image 0, all 10 pixels with ground truth: |err| = .5 1.5 2.5 3.5 4 0 | 4 .25 6 1  (sum 23.25)
     # > 1 px: 1.5 2.5 3.5 4 4 6; > 2 px: 2.5 3.5 4 4 6; > 3 px: 3.5 4 4 6;
@@ -112,15 +113,20 @@ def test_kitti2015_metrics_match_hand_computation(tmp_path):
     assert (a["bad1"], a["bad2"], a["bad3"], a["d1"]) == pytest.approx((60.0, 50.0, 40.0, 30.0))
     # noc = row 0 only: |err| = .5 1.5 2.5 3.5 4 0 (sum 12); D1: 3.5 of 40, 4 of 50
     n = img0["noc"]
-    assert n["valid_pixels"] == 6 and n["epe"] == pytest.approx(2.0)
+    assert n["valid_pixels"] == 6
+    assert n["epe"] == pytest.approx(2.0)
     assert (n["bad1"], n["bad3"], n["d1"]) == pytest.approx((400 / 6, 200 / 6, 200 / 6))
     # foreground = row 1: |err| = 4 .25 6 1; D1: only 6 of 8
     fg = img0["all_fg"]
-    assert fg["valid_pixels"] == 4 and fg["epe"] == pytest.approx(11.25 / 4) and fg["d1"] == pytest.approx(25.0)
+    assert fg["valid_pixels"] == 4
+    assert fg["epe"] == pytest.approx(11.25 / 4)
+    assert fg["d1"] == pytest.approx(25.0)
     assert img0["all_bg"]["d1"] == pytest.approx(200 / 6)
-    assert img0["noc_fg"]["valid_pixels"] == 0 and img0["noc_fg"]["epe"] is None  # no pixel: NaN -> null
+    assert img0["noc_fg"]["valid_pixels"] == 0
+    assert img0["noc_fg"]["epe"] is None  # no pixel: NaN -> null
     # image 1: error 0.1 everywhere
-    assert img1["all"]["valid_pixels"] == 24 and img1["all"]["epe"] == pytest.approx(0.1, abs=1e-6)
+    assert img1["all"]["valid_pixels"] == 24
+    assert img1["all"]["epe"] == pytest.approx(0.1, abs=1e-6)
     assert img1["all"]["d1"] == 0.0
 
     s = result["summary"]
@@ -129,18 +135,22 @@ def test_kitti2015_metrics_match_hand_computation(tmp_path):
     assert s["all"]["d1"] == pytest.approx(15.0)
     assert s["all"]["epe_pooled"] == pytest.approx((23.25 + 24 * 0.1) / 34, abs=1e-6)
     assert s["all"]["d1_pooled"] == pytest.approx(300 / 34)
-    assert s["all_fg"]["images"] == 1 and s["all_fg"]["d1"] == pytest.approx(25.0)  # image 1 has no foreground
+    assert s["all_fg"]["images"] == 1
+    assert s["all_fg"]["d1"] == pytest.approx(25.0)  # image 1 has no foreground
     json.dumps(result)  # JSON-serialisable
 
     # the submission PNGs: 16-bit, named like the left images, round(d * 256)
     assert sorted(p.name for p in sub.iterdir()) == ["000000_10.png", "000001_10.png"]
     for i in (0, 1):
         raw = cv2.imread(str(sub / f"{i:06d}_10.png"), cv2.IMREAD_UNCHANGED)
-        assert raw.dtype == np.uint16 and raw.shape == (4, 6)
+        assert raw.dtype == np.uint16
+        assert raw.shape == (4, 6)
         assert np.abs(raw / 256.0 - preds[i]).max() <= 1 / 256
 
     table = format_summary(result)
-    assert "noc_fg" in table and "all (pooled)" in table and "15.00" in table
+    assert "noc_fg" in table
+    assert "all (pooled)" in table
+    assert "15.00" in table
 
 
 def test_masks_sceneflow_max_disp_and_middlebury_noc():
@@ -173,9 +183,11 @@ def test_test_split_without_ground_truth_writes_submission(tmp_path):
     pred = np.full((4, 6), 12.34, np.float32)
     pred[0, 0] = -1.0  # negative disparities are written as 0 (invalid)
     result = evaluate(PlantedPredictor({3: pred}), ds, save_kitti_submission=tmp_path / "sub")
-    assert result["summary"] == {} and result["per_image"][0]["name"] == "000000_10"
+    assert result["summary"] == {}
+    assert result["per_image"][0]["name"] == "000000_10"
     raw = cv2.imread(str(tmp_path / "sub" / "000000_10.png"), cv2.IMREAD_UNCHANGED)
-    assert raw[0, 0] == 0 and raw[1, 1] == round(12.34 * 256)
+    assert raw[0, 0] == 0
+    assert raw[1, 1] == round(12.34 * 256)
     assert "nothing scored" in format_summary(result)
 
 
@@ -222,10 +234,14 @@ def test_evaluate_script_end_to_end(tmp_path, capsys):
                       "--device", "cpu", "--no-progress"])
     assert rc == 0
     printed = capsys.readouterr().out
-    assert "all_fg" in printed and "EPE" in printed and "D1" in printed
+    assert "all_fg" in printed
+    assert "EPE" in printed
+    assert "D1" in printed
 
     result = json.loads(out_json.read_text())
-    assert result["images"] == 1 and result["split"] == "trainval" and len(result["per_image"]) == 1
+    assert result["images"] == 1
+    assert result["split"] == "trainval"
+    assert len(result["per_image"]) == 1
     im = images[0]
     pred = predict(im["left"], im["right"], model=model).disparity
     # metrics by hand with numpy

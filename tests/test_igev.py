@@ -1,4 +1,5 @@
-"""IGEV-Stereo backbone: official fidelity (keys, parameter counts, fixtures), SG training, round trips."""
+"""IGEV-Stereo backbone: official structure (keys, parameter counts), SG training, round trips
+(outputs against the official network: test_fidelity.py)."""
 
 from __future__ import annotations
 
@@ -6,17 +7,13 @@ import math
 
 import pytest
 import torch
-from conftest import reference_fixture, reference_keys, reference_state_dict
 from torch import nn
 from transformers import AutoModel
 
+from helpers import reference_keys, reference_state_dict
 from sg_stereo import SGConfig, SGStereoModel, count_parameters
 from sg_stereo.backbones.igev import CombinedGeoEncodingVolume
 from sg_stereo.convert import from_official
-
-DISP_TOL = 1e-3  # px
-LOGIT_TOL = 1e-4
-ITERS = 4  # the fixtures' train_iters / valid_iters
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -24,24 +21,6 @@ pytestmark = pytest.mark.usefixtures("single_thread")
 @pytest.fixture(scope="module")
 def official_state():
     return reference_state_dict("igev")
-
-
-@pytest.fixture(scope="module")
-def fixture():
-    return reference_fixture("igev")
-
-
-def official_model(state, freeze_bn: bool) -> SGStereoModel:
-    return from_official("igev", state, train_iters=ITERS, valid_iters=ITERS, igev_freeze_bn=freeze_bn)
-
-
-def capture(module: nn.Module, store: dict, name: str):
-    return module.register_forward_hook(lambda mod, inputs, output: store.__setitem__(name, output))
-
-
-def max_diff(a: torch.Tensor, b: torch.Tensor) -> float:
-    assert a.shape == b.shape, (a.shape, b.shape)
-    return (a - b).abs().max().item()
 
 
 def synthetic_pair(height: int = 64, width: int = 128, disparity: int = 8):
@@ -96,19 +75,24 @@ def test_official_initialisation():
     assert abs(conv.weight.std().item() / math.sqrt(2.0 / (128 * 9)) - 1) < 0.05
     for m in backbone.cnet.modules():
         if isinstance(m, nn.BatchNorm2d):
-            assert torch.equal(m.weight, torch.ones_like(m.weight)) and torch.equal(m.bias, torch.zeros_like(m.bias))
+            assert torch.equal(m.weight, torch.ones_like(m.weight))
+            assert torch.equal(m.bias, torch.zeros_like(m.bias))
     gru = backbone.update_block.gru04.convz.weight  # PyTorch default: U(-1/sqrt(fan_in), 1/sqrt(fan_in))
     bound = 1.0 / math.sqrt(gru[0].numel())
-    assert gru.abs().max().item() <= bound and gru.abs().max().item() > 0.9 * bound
+    assert gru.abs().max().item() <= bound
+    assert gru.abs().max().item() > 0.9 * bound
 
 
 def test_freeze_bn_modes():
     frozen = SGStereoModel(SGConfig(backbone="igev", igev_freeze_bn=True)).train()
     bn2d = [m for m in frozen.modules() if isinstance(m, nn.BatchNorm2d)]
     bn3d = [m for m in frozen.modules() if isinstance(m, nn.BatchNorm3d)]
-    assert frozen.training and frozen.backbone.training
-    assert bn2d and not any(m.training for m in bn2d)
-    assert bn3d and all(m.training for m in bn3d)
+    assert frozen.training
+    assert frozen.backbone.training
+    assert bn2d
+    assert not any(m.training for m in bn2d)
+    assert bn3d
+    assert all(m.training for m in bn3d)
     frozen.eval()
     assert not any(m.training for m in frozen.modules())
     plain = SGStereoModel(SGConfig(backbone="igev", igev_freeze_bn=False)).train()
@@ -135,54 +119,6 @@ def test_geometry_lookup_offsets_with_extended_range():
     assert torch.allclose(corr0, x - 5.25 + delta)
 
 
-# ------------------------------------------------------------------------------ official fixtures
-
-
-def test_eval_matches_official(official_state, fixture):
-    model = official_model(official_state, freeze_bn=True).eval()
-    store: dict = {}
-    capture(model.backbone.classifier, store, "logits")
-    capture(model.backbone, store, "backbone")
-    with torch.no_grad():
-        out = model(fixture["left"], fixture["right"])
-    assert max_diff(out.disparity, fixture["eval_out_0"][:, 0]) < DISP_TOL
-    assert max_diff(store["logits"], fixture["eval_logits_classifier"]) < LOGIT_TOL
-    backbone_out = store["backbone"]
-    assert backbone_out.init_disparity is None and len(backbone_out.iterates) == 1
-    assert backbone_out.logits[0].shape == (1, 48, 32, 64)
-    assert out.probability.shape == (1, 192, 128, 256)  # official trilinear regression of the GEV
-
-
-def test_train_matches_official(official_state, fixture):
-    model = official_model(official_state, freeze_bn=False).train()
-    store: dict = {}
-    capture(model.backbone.classifier, store, "logits")
-    with torch.no_grad():
-        out = model(fixture["left"], fixture["right"])
-    assert len(out.head_disparities) == 1 + ITERS
-    for k, disparity in enumerate(out.head_disparities):
-        assert max_diff(disparity, fixture[f"train_out_{k}"][:, 0]) < DISP_TOL, k
-    assert max_diff(store["logits"], fixture["train_logits_classifier"]) < LOGIT_TOL
-
-
-def test_frozen_bn_training_matches_official(official_state, fixture):
-    model = official_model(official_state, freeze_bn=True).train()
-    before = {k: v.clone() for k, v in model.backbone.state_dict().items() if "running_mean" in k}
-    with torch.no_grad():
-        out = model(fixture["left"], fixture["right"])
-    for k, disparity in enumerate(out.head_disparities):
-        assert max_diff(disparity, fixture[f"trainfrozenbn_out_{k}"][:, 0]) < DISP_TOL, k
-    after = model.backbone.state_dict()
-    bn3d = {name for name, m in model.backbone.named_modules() if isinstance(m, nn.BatchNorm3d)}
-    bn3d.discard("cost_agg.conv1_up.bn")  # exists but is never applied (official quirk)
-    for key, value in before.items():
-        module = key.rsplit(".", 1)[0]
-        if module in bn3d:
-            assert not torch.equal(after[key], value), key  # BatchNorm3d trains
-        else:
-            assert torch.equal(after[key], value), key  # BatchNorm2d frozen
-
-
 # ------------------------------------------------------------------------------ SG mode
 
 
@@ -207,7 +143,8 @@ def test_sg_mode_trains():
     assert len(out.head_disparities) == 1 + 2
     assert all(d.shape == (1, 64, 128) and torch.isfinite(d).all() for d in out.head_disparities)
     bins = out.bin_values
-    assert bins[0].item() == -16 and bins[-1].item() == 204
+    assert bins[0].item() == -16
+    assert bins[-1].item() == 204
 
 
 def test_official_objective_is_smooth_l1_on_init_plus_gamma_sequence_l1():
@@ -234,11 +171,13 @@ def test_single_iteration():
     model = SGStereoModel(config).train()
     left, right, gt, valid = synthetic_pair(64, 64)
     out = model(left, right, disparity=gt, valid=valid)
-    assert torch.isfinite(out.loss) and len(out.head_disparities) == 2
+    assert torch.isfinite(out.loss)
+    assert len(out.head_disparities) == 2
     model.eval()
     with torch.no_grad():
         out = model(left, right, disparity=gt, valid=valid)
-    assert torch.isfinite(out.loss) and len(out.head_disparities) == 1
+    assert torch.isfinite(out.loss)
+    assert len(out.head_disparities) == 1
 
 
 # ------------------------------------------------------------------------------ round trips / conversion

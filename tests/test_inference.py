@@ -130,9 +130,12 @@ def gwc_single(gwc, pair) -> PredictionResult:
 def test_odd_size_equals_padded_forward_cropped(gwc, pair, gwc_single):
     res = gwc_single
     assert isinstance(res, PredictionResult)
-    assert res.disparity.shape == (21, 37) and res.disparity.dtype == np.float32
-    assert res.uncertainty.shape == (21, 37) and res.uncertainty.dtype == np.float32
-    assert res.colored.shape == (21, 37, 3) and res.colored.dtype == np.uint8
+    assert res.disparity.shape == (21, 37)
+    assert res.disparity.dtype == np.float32
+    assert res.uncertainty.shape == (21, 37)
+    assert res.uncertainty.dtype == np.float32
+    assert res.colored.shape == (21, 37, 3)
+    assert res.colored.dtype == np.uint8
     assert res.depth is None
     disp, std = reference_forward(gwc, *pair)
     np.testing.assert_allclose(res.disparity, disp, atol=1e-5, rtol=0)
@@ -172,14 +175,16 @@ def test_padding_is_top_right_and_normalised(cheap):
     assert seen.shape == (3, 32, 48)
     expected = (torch.from_numpy(left).permute(2, 0, 1).float() / 255.0 - MEAN[0]) / STD[0]
     torch.testing.assert_close(seen[:, 2:, :40], expected, atol=1e-6, rtol=0)
-    assert seen[:, :2].abs().max() == 0 and seen[:, :, 40:].abs().max() == 0
+    assert seen[:, :2].abs().max() == 0
+    assert seen[:, :, 40:].abs().max() == 0
 
 
 def test_igev_style_normalisation_passes_raw_pixels():
     model = make_cheap()
     model.config = SGConfig(backbone="igev", max_disp=64, d_ext=0, interpolation="bilinear")
     model.backbone = CheapBackbone(model.config)
-    assert model.config.normalization == "0-255" and model.config.input_multiple == 32
+    assert model.config.normalization == "0-255"
+    assert model.config.input_multiple == 32
     left, right = rand_pair(32, 64, 5)
     StereoPredictor(model).predict(left, right)
     seen = model.backbone.seen[0][0]
@@ -191,7 +196,8 @@ def test_igev_style_normalisation_passes_raw_pixels():
 def test_batch_equals_single(gwc, pair, gwc_single):
     other = rand_pair(21, 37, seed=7)
     batch = StereoPredictor(gwc, batch_size=2).predict([pair[0], other[0]], [pair[1], other[1]])
-    assert isinstance(batch, list) and len(batch) == 2
+    assert isinstance(batch, list)
+    assert len(batch) == 2
     single_other = predict(*other, model=gwc)
     np.testing.assert_allclose(batch[0].disparity, gwc_single.disparity, atol=1e-4, rtol=0)
     np.testing.assert_allclose(batch[1].disparity, single_other.disparity, atol=1e-4, rtol=0)
@@ -241,7 +247,8 @@ def test_input_forms_agree(cheap, tmp_path):
     dark = np.full((33, 50), 0.5, np.float32)
     a = load_image(dark, value_range="0-255")
     b = load_image(dark)  # auto: max <= 1 -> taken as 0..1
-    assert float(a.max()) == 0.5 and float(b.max()) == pytest.approx(127.5)
+    assert float(a.max()) == 0.5
+    assert float(b.max()) == pytest.approx(127.5)
 
 
 def test_grayscale_is_expanded(cheap):
@@ -260,7 +267,8 @@ def test_device_dtype_and_training_mode(cheap):
     model.train()
     p64 = StereoPredictor(model, device="cpu", dtype="float64")
     res = p64.predict(left, right)
-    assert res.disparity.dtype == np.float32 and p64.dtype == torch.float64
+    assert res.disparity.dtype == np.float32
+    assert p64.dtype == torch.float64
     np.testing.assert_allclose(res.disparity, ref, atol=1e-4, rtol=0)
     assert model.training, "a model in training mode is put back in training mode"
     assert "float64" in repr(p64)
@@ -271,7 +279,8 @@ def test_depth_from_focal_and_baseline(cheap):
     left, right = rand_pair(33, 50, 40)
     res = StereoPredictor(cheap).predict(left, right, focal_length=720.0, baseline=0.54)
     d = res.disparity
-    assert res.depth.shape == d.shape and res.depth.dtype == np.float32
+    assert res.depth.shape == d.shape
+    assert res.depth.dtype == np.float32
     pos = d > 0
     np.testing.assert_allclose(res.depth[pos], 720.0 * 0.54 / d[pos], rtol=1e-5)
     assert np.isinf(res.depth[~pos]).all()
@@ -284,7 +293,9 @@ def test_disparity_to_depth_edge_cases():
     d = np.array([[10.0, 0.0, -1.0, np.nan]], np.float32)
     z = disparity_to_depth(d, 100.0, 0.5)
     assert z[0, 0] == pytest.approx(5.0)
-    assert np.isinf(z[0, 1]) and np.isinf(z[0, 2]) and np.isnan(z[0, 3])
+    assert np.isinf(z[0, 1])
+    assert np.isinf(z[0, 2])
+    assert np.isnan(z[0, 3])
     with pytest.raises(ValueError, match="focal_length must be a positive"):
         disparity_to_depth(d, 0.0, 0.5)
     with pytest.raises(TypeError, match="baseline must be a number"):
@@ -294,7 +305,8 @@ def test_disparity_to_depth_edge_cases():
 def test_colorize_is_rgb_with_range():
     d = np.array([[0.0, 5.0, 10.0, np.nan, 20.0]], np.float32)
     rgb = colorize(d, vmin=0, vmax=10, colormap="turbo")
-    assert rgb.shape == (1, 5, 3) and rgb.dtype == np.uint8
+    assert rgb.shape == (1, 5, 3)
+    assert rgb.dtype == np.uint8
     lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8)[None], COLORMAPS["turbo"])[0, :, ::-1]
     np.testing.assert_array_equal(rgb[0, 0], lut[0])
     np.testing.assert_array_equal(rgb[0, 2], lut[255])
@@ -393,7 +405,8 @@ def test_pipeline_matches_predict(gwc_dir, pair, gwc_single):
     np.testing.assert_array_equal(out["colored"], from_dir.colored)
     # dict input and lists (batched through the predictor) give the same numbers
     as_list = pipe([pair[0]], [pair[1]], focal_length=10.0, baseline=2.0)
-    assert isinstance(as_list, list) and len(as_list) == 1
+    assert isinstance(as_list, list)
+    assert len(as_list) == 1
     np.testing.assert_allclose(as_list[0]["disparity"], out["disparity"], atol=1e-5, rtol=0)
     assert as_list[0]["depth"] is not None
     with pytest.raises(TypeError, match="the right image is missing"):
@@ -457,24 +470,26 @@ def test_predict_script_single_and_folder(gwc_dir, pair, gwc_single, tmp_path, c
 
 
 # ------------------------------------------------------------------------------ every backbone
-@pytest.mark.parametrize(
-    "backbone, extra",
-    [
-        ("psmnet", {"max_disp": 16}),
-        ("gwcnet-g", {"max_disp": 16}),
-        ("msnet2d", {"max_disp": 16}),
-        ("msnet3d", {"max_disp": 16}),
-        ("igev", {"max_disp": 32, "valid_iters": 2}),
-    ],
-)
+SMALL_CONFIGS = [
+    ("psmnet", {"max_disp": 16}),
+    ("gwcnet-g", {"max_disp": 16}),
+    ("msnet2d", {"max_disp": 16}),
+    ("msnet3d", {"max_disp": 16}),
+    ("igev", {"max_disp": 32, "valid_iters": 2}),
+]
+
+
+@pytest.mark.parametrize("backbone, extra", SMALL_CONFIGS)
 def test_every_backbone_predicts_through_the_predictor(backbone, extra):
     """Wiring per backbone: its normalisation, padding multiple and minimum size, back at the input size."""
     torch.manual_seed(0)
     model = SGStereoModel(SGConfig(backbone=backbone, **extra)).eval()
     left, right = rand_pair(27, 45, seed=2)
     res = predict(left, right, model=model)
-    assert res.disparity.shape == (27, 45) and np.isfinite(res.disparity).all()
-    assert res.uncertainty.shape == (27, 45) and res.colored.shape == (27, 45, 3)
+    assert res.disparity.shape == (27, 45)
+    assert np.isfinite(res.disparity).all()
+    assert res.uncertainty.shape == (27, 45)
+    assert res.colored.shape == (27, 45, 3)
     # the same as the model on the padded, normalised pair, cropped
     m = model.config.input_multiple
     ph = max(math.ceil(27 / m) * m, getattr(model.backbone, "min_input_size", 0))
@@ -487,3 +502,17 @@ def test_every_backbone_predicts_through_the_predictor(backbone, extra):
     with torch.no_grad():
         out = model(*xs)
     np.testing.assert_allclose(res.disparity, out.disparity[0, ph - 27:, :45].numpy(), atol=1e-4)
+
+
+@pytest.mark.parametrize("backbone, extra", SMALL_CONFIGS)
+def test_every_backbone_runs_in_bfloat16(backbone, extra):
+    """Every layer follows the model's dtype (IGEV's geometry lookup used to force float32)."""
+    torch.manual_seed(0)
+    model = SGStereoModel(SGConfig(backbone=backbone, **extra)).eval()
+    predictor = StereoPredictor(model, dtype="bfloat16")
+    assert predictor.dtype == torch.bfloat16
+    left, right = rand_pair(27, 45, seed=2)
+    res = predictor(left, right)
+    assert res.disparity.shape == (27, 45)
+    assert np.isfinite(res.disparity).all()
+    assert np.isfinite(res.uncertainty).all()

@@ -48,6 +48,7 @@ def test_non_finite_predictions_are_errors_not_ignored():
     pred = np.array([[10.0, np.nan, np.inf, 10.0]])
     m = image_metrics(pred, gt)
     assert m["epe"] == float("inf")
-    assert m["d1"] == pytest.approx(50.0) and m["bad1"] == pytest.approx(50.0)
+    assert m["d1"] == pytest.approx(50.0)
+    assert m["bad1"] == pytest.approx(50.0)
     # non-finite ground truth is simply not scored
     assert image_metrics(np.array([[1.0, 5.0]]), np.array([[1.0, np.nan]]))["epe"] == 0.0

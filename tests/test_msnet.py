@@ -1,9 +1,7 @@
-"""MobileStereoNet-2D / -3D backbones: official fidelity, counts, conversion, SG training, round trips."""
+"""MobileStereoNet-2D / -3D backbones: official structure, counts, conversion, SG training, round trips
+(outputs against the official networks: test_fidelity.py)."""
 
 from __future__ import annotations
-
-import copy
-
 
 import pytest
 import torch
@@ -13,62 +11,27 @@ from sg_stereo import SGConfig, SGStereoModel, count_parameters
 from sg_stereo.backbones.mobilenet import FeatureExtraction, MobileV1_Residual, MobileV2_Residual, MobileV2_Residual_3D
 from sg_stereo.convert import from_official
 
-from conftest import reference_fixture, reference_keys, reference_state_dict, torch_threads
+from helpers import reference_keys, reference_state_dict
 
 NAMES = ("msnet2d", "msnet3d")
 COUNTS = {"msnet2d": (2_352_706, 2_228_002), "msnet3d": (1_855_608, 1_769_880)}
-DISP_TOL, LOGIT_TOL = 1e-3, 1e-4
 
 
-#: The fidelity tests compare against float32 fixtures of randomly weighted, numerically chaotic networks
-#: (a 1e-7 relative change of the input moves the float64 output by ~1e-2 px), so they meet 1e-3 px only
-#: with the same multi-threaded CPU kernels as the fixtures' generator; single-threaded oneDNN kernels
-#: round differently (up to ~3e-3 px here). They run with at least 2 threads, everything else with 1,
-#: which is many times faster on a small, shared CPU.
-FIDELITY_THREADS = max(2, torch.get_num_threads())
-
-
-@pytest.fixture(autouse=True)
-def _single_thread():
-    with torch_threads(1):
-        yield
+pytestmark = pytest.mark.usefixtures("single_thread")
 
 
 @pytest.fixture(scope="module", params=NAMES)
 def official(request):
-    """(name, official-configured model with the reference weights, fixture dict)."""
+    """(name, official-configured model with the reference weights)."""
     name = request.param
-    return name, from_official(name, reference_state_dict(name)), reference_fixture(name)
-
-
-def _run_capturing_heads(model, left, right):
-    """Forward under no grad; also return the raw output of every classifK module that ran."""
-    captured = {}
-    hooks = [
-        getattr(model.backbone, f"classif{k}").register_forward_hook(
-            lambda _m, _i, out, k=k: captured.__setitem__(k, out.detach().clone())
-        )
-        for k in range(4)
-    ]
-    try:
-        with torch.no_grad():
-            out = model(left, right)
-    finally:
-        for h in hooks:
-            h.remove()
-    return out, captured
-
-
-def _maxdiff(a, b):
-    assert a.shape == b.shape, (a.shape, b.shape)
-    return (a - b).abs().max().item()
+    return name, from_official(name, reference_state_dict(name))
 
 
 # ------------------------------------------------------------------------------ official network
 
 
 def test_parameter_counts(official):
-    name, model, _ = official
+    name, model = official
     total, inference = COUNTS[name]
     assert count_parameters(model) == total
     assert count_parameters(model, inference_only=True) == inference
@@ -76,7 +39,7 @@ def test_parameter_counts(official):
 
 
 def test_state_dict_keys_and_shapes_are_official(official):
-    name, model, _ = official
+    name, model = official
     keys = reference_keys(name)
     own = model.backbone.state_dict()
     assert list(own) == list(keys)
@@ -84,30 +47,8 @@ def test_state_dict_keys_and_shapes_are_official(official):
         assert list(own[k].shape) == spec["shape"], k
 
 
-def test_eval_output_matches_official(official):
-    name, model, fx = official
-    model.eval()
-    with torch_threads(FIDELITY_THREADS):
-        out, heads = _run_capturing_heads(model, fx["left"], fx["right"])
-    assert sorted(heads) == [3]  # eval runs classif3 only
-    assert len(out.head_disparities) == 1
-    assert _maxdiff(out.disparity, fx["eval_out_0"]) < DISP_TOL
-    assert _maxdiff(heads[3], fx["eval_logits_classif3"]) < LOGIT_TOL
-
-
-def test_train_heads_match_official(official):
-    name, model, fx = official
-    model = copy.deepcopy(model).train()  # train-mode BatchNorm updates running stats: keep the shared model intact
-    with torch_threads(FIDELITY_THREADS):
-        out, heads = _run_capturing_heads(model, fx["left"], fx["right"])
-    assert len(out.head_disparities) == 4
-    for k in range(4):
-        assert _maxdiff(out.head_disparities[k], fx[f"train_out_{k}"]) < DISP_TOL, k
-        assert _maxdiff(heads[k], fx[f"train_logits_classif{k}"]) < LOGIT_TOL, k
-
-
 def test_official_checkpoint_file_converts(official, tmp_path):
-    name, _, _ = official
+    name, _ = official
     ref = reference_state_dict(name)
     path = tmp_path / f"{name}_best.ckpt"
     torch.save({"epoch": 7, "model": {"module." + k: v for k, v in ref.items()}, "optimizer": {"state": {}}}, path)
@@ -118,7 +59,7 @@ def test_official_checkpoint_file_converts(official, tmp_path):
 
 
 def test_missing_key_is_refused(official):
-    name, _, _ = official
+    name, _ = official
     ref = reference_state_dict(name)
     dropped = "encoder_decoder2.conv5.0.weight"
     del ref[dropped]
@@ -172,7 +113,7 @@ def _synthetic_pair(batch=1, h=64, w=128, disp=8):
     return left.contiguous(), right.contiguous(), torch.full((batch, h, w), float(disp))
 
 
-@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("name", ["msnet2d", pytest.param("msnet3d", marks=pytest.mark.slow)])
 def test_sg_mode_trains(name):
     torch.manual_seed(0)
     config = SGConfig(backbone=name)  # SG defaults: d_ext 16, bilinear, loss sg
@@ -196,7 +137,8 @@ def test_sg_mode_trains(name):
     model.eval()
     with torch.no_grad():
         out = model(left, right)
-    assert out.disparity.shape == (1, 64, 128) and torch.isfinite(out.disparity).all()
+    assert out.disparity.shape == (1, 64, 128)
+    assert torch.isfinite(out.disparity).all()
     assert len(out.head_disparities) == 1
 
 
@@ -205,7 +147,8 @@ def test_official_init(name):
     backbone = SGStereoModel(SGConfig(backbone=name)).backbone
     for m in backbone.modules():
         if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.BatchNorm3d)):
-            assert torch.all(m.weight == 1) and torch.all(m.bias == 0)
+            assert torch.all(m.weight == 1)
+            assert torch.all(m.bias == 0)
     conv = backbone.feature_extraction.layer3[1].conv1[3]  # 1x1 128 -> 128
     assert abs(conv.weight.std().item() - (2.0 / 128) ** 0.5) < 0.01
 
@@ -220,7 +163,8 @@ def test_save_and_load_round_trip(name, tmp_path):
     model.save_pretrained(tmp_path)
     for cls in (SGStereoModel, AutoModel):
         loaded = cls.from_pretrained(tmp_path).eval()
-        assert type(loaded) is SGStereoModel and loaded.config.backbone == name
+        assert type(loaded) is SGStereoModel
+        assert loaded.config.backbone == name
         with torch.no_grad():
             out = loaded(left, right)
         assert torch.equal(out.disparity, ref.disparity)

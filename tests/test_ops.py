@@ -56,7 +56,8 @@ def test_official_zero_columns():
     left, right = torch.ones(1, 2, 1, 6), torch.ones(1, 2, 1, 6)
     v = concat_volume(left, right, 4, 0)
     for i in range(4):
-        assert (v[0, :, i, 0, :i] == 0).all() and (v[0, :, i, 0, i:] == 1).all()
+        assert (v[0, :, i, 0, :i] == 0).all()
+        assert (v[0, :, i, 0, i:] == 1).all()
     neg = gwc_volume(left, right, 3, 1, -2)  # shifts -2, -1, 0
     assert neg[0, 0, 0, 0].tolist() == [1, 1, 1, 1, 0, 0]
     assert neg[0, 0, 1, 0].tolist() == [1, 1, 1, 1, 1, 0]

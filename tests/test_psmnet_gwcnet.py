@@ -1,8 +1,7 @@
-"""PSMNet and GwcNet-g: identical to the official networks, trainable with SG, loadable and convertible."""
+"""PSMNet and GwcNet-g: official structure, trainable with SG, loadable and convertible (outputs: test_fidelity.py)."""
 
 from __future__ import annotations
 
-import copy
 import subprocess
 import sys
 
@@ -11,26 +10,11 @@ import pytest
 import torch
 from transformers import AutoModel
 
-from conftest import REPO_ROOT, reference_fixture, reference_keys, reference_state_dict
+from helpers import REPO_ROOT, reference_keys, reference_state_dict
 from sg_stereo import SGConfig, SGStereoModel, count_parameters
 from sg_stereo.convert import from_official
 
 CASES = {"psmnet": "psmnet", "gwcnet-g": "gwcnet_g"}
-
-
-@pytest.fixture(scope="module", params=list(CASES))
-def official(request):
-    name = request.param
-    return name, from_official(name, reference_state_dict(CASES[name])), reference_fixture(CASES[name])
-
-
-def capture_logits(model):
-    captured = {}
-    hooks = []
-    for name, module in model.backbone.named_children():
-        if name.startswith("classif"):
-            hooks.append(module.register_forward_hook(lambda m, i, o, name=name: captured.__setitem__(name, o.detach())))
-    return captured, hooks
 
 
 def test_parameter_counts():
@@ -54,38 +38,6 @@ def test_state_dict_keys_and_shapes_are_official(name):
     assert {k: tuple(v.shape) for k, v in sg.state_dict().items()} == {f"backbone.{k}": v for k, v in ref.items()}
 
 
-def test_eval_output_and_logits_match_the_official_fixture(official):
-    name, model, fx = official
-    model.eval()
-    captured, hooks = capture_logits(model)
-    with torch.no_grad():
-        out = model(fx["left"], fx["right"])
-    for h in hooks:
-        h.remove()
-    ref = fx["eval_out_0"].reshape(out.disparity.shape)
-    assert (out.disparity - ref).abs().max().item() < 1e-3
-    for key, value in fx.items():
-        if key.startswith("eval_logits_"):
-            assert (captured[key[len("eval_logits_"):]] - value).abs().max().item() < 1e-4, key
-    assert len(out.head_disparities) == 1
-    assert torch.allclose(out.probability.sum(1), torch.ones_like(out.disparity), atol=1e-5)
-
-
-def test_every_train_head_matches_the_official_fixture(official):
-    name, model, fx = official
-    model = copy.deepcopy(model).train()  # train-mode BatchNorm updates running stats: keep the shared model intact
-    captured, hooks = capture_logits(model)
-    with torch.no_grad():
-        out = model(fx["left"], fx["right"])
-    n_heads = 3 if name == "psmnet" else 4
-    assert len(out.head_disparities) == len(out.head_probabilities) == n_heads
-    for i, d in enumerate(out.head_disparities):
-        assert (d - fx[f"train_out_{i}"].reshape(d.shape)).abs().max().item() < 1e-3, i
-    for key, value in fx.items():
-        if key.startswith("train_logits_"):
-            assert (captured[key[len("train_logits_"):]] - value).abs().max().item() < 1e-4, key
-
-
 def synthetic_pair(h: int, w: int, disp: int, seed: int = 0):
     """A textured pair with a constant disparity: right(x) = left(x + disp)."""
     rng = np.random.default_rng(seed)
@@ -97,12 +49,15 @@ def synthetic_pair(h: int, w: int, disp: int, seed: int = 0):
     return left.unsqueeze(0).contiguous(), right.unsqueeze(0).contiguous(), gt
 
 
-@pytest.mark.parametrize("name, size, max_disp", [("gwcnet-g", (64, 128), 192), ("psmnet", (256, 256), 32)])
+@pytest.mark.parametrize("name, size, max_disp", [("gwcnet-g", (64, 128), 192),
+                                                   pytest.param("psmnet", (256, 256), 32, marks=pytest.mark.slow)])
 def test_sg_mode_trains(name, size, max_disp):
     torch.manual_seed(0)
     # PSMNet needs 256 px inputs; a smaller range keeps its 3D part cheap on CPU.
     model = SGStereoModel(SGConfig(backbone=name, max_disp=max_disp))
-    assert model.config.d_ext == 16 and model.config.interpolation == "bilinear" and model.config.loss == "sg"
+    assert model.config.d_ext == 16
+    assert model.config.interpolation == "bilinear"
+    assert model.config.loss == "sg"
     left, right, gt = synthetic_pair(*size, disp=12)
     if name == "psmnet":  # its 64x64 pooling branch is 1x1 at 256 px: train-mode BatchNorm needs a batch of 2
         left, right, gt = torch.cat([left, left.flip(-2)]), torch.cat([right, right.flip(-2)]), torch.cat([gt, gt])
@@ -176,7 +131,8 @@ def test_official_format_checkpoint_converts_and_missing_keys_are_named(tmp_path
     broken.pop("dres3.conv4.0.1.running_var")
     with pytest.raises(ValueError) as e:
         from_official("gwcnet-g", broken)
-    assert "classif2.2.weight" in str(e.value) and "dres3.conv4.0.1.running_var" in str(e.value)
+    assert "classif2.2.weight" in str(e.value)
+    assert "dres3.conv4.0.1.running_var" in str(e.value)
     with pytest.raises(ValueError, match="unexpected"):
         from_official("gwcnet-g", {**state, "extra.weight": torch.zeros(1)})
     with pytest.raises(ValueError, match="shape"):
@@ -202,12 +158,14 @@ def test_convert_script_writes_a_loadable_directory(tmp_path):
     subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "convert_official.py"), str(ckpt), str(out), "--backbone", "gwcnet-g"],
                    check=True, capture_output=True, text=True)
     model = SGStereoModel.from_pretrained(out)
-    assert model.config.d_ext == 0 and model.config.interpolation == "trilinear"
+    assert model.config.d_ext == 0
+    assert model.config.interpolation == "trilinear"
     assert torch.equal(model.backbone.classif3[2].weight, state["classif3.2.weight"])
     from huggingface_hub import ModelCard
 
     card = ModelCard.load(out / "README.md")
-    assert "gwcnet-g" in card.text and "best.ckpt" in card.text
+    assert "gwcnet-g" in card.text
+    assert "best.ckpt" in card.text
 
 
 def test_bad_inputs_get_clear_errors():

@@ -55,7 +55,8 @@ def test_extended_range_keeps_the_endpoint_target_unbiased():
     for d_ext in (0, 16):
         q = sampling_gaussian(disparity_to_bin(gt, d_ext, "bilinear"), (192 + 2 * d_ext) // 4, 0.5)
         far[d_ext] = (q[0, :, 0, 0] * bin_disparities(q.shape[1], d_ext, "bilinear", dtype=torch.float64)).sum().item()
-    assert abs(far[16] - 188.0) < 0.1 and far[0] < 188.0 - 0.4
+    assert abs(far[16] - 188.0) < 0.1
+    assert far[0] < 188.0 - 0.4
 
 
 def test_sg_loss_of_target_with_itself_is_minus_lambda():
@@ -78,7 +79,8 @@ def test_gradients_flow_to_logits_and_are_finite():
     q = sampling_gaussian(torch.rand(2, 4, 6) * 55, 56, 0.5)
     loss = sg_loss(p, q, torch.ones(2, 4, 6, dtype=torch.bool))
     loss.backward()
-    assert torch.isfinite(logits.grad).all() and logits.grad.abs().sum() > 0
+    assert torch.isfinite(logits.grad).all()
+    assert logits.grad.abs().sum() > 0
 
 
 def test_no_nan_for_empty_masks_zeros_and_out_of_range_gt():
@@ -95,13 +97,15 @@ def test_no_nan_for_empty_masks_zeros_and_out_of_range_gt():
     loss = sg_loss(p, q, mask)
     assert loss.item() == 0.0
     loss.backward()
-    assert torch.isfinite(p.grad).all() and p.grad.abs().sum() == 0
+    assert torch.isfinite(p.grad).all()
+    assert p.grad.abs().sum() == 0
     # valid pixels with a one-hot p: finite, and gradients finite
     gt2 = torch.full((1, 2, 2), 12.0)
     q2 = sampling_gaussian(disparity_to_bin(gt2, 16, "bilinear"), 56, 0.5)
     loss2 = sg_loss(p, q2, valid_mask(cfg, gt2))
     assert torch.isfinite(loss2)
-    assert torch.isfinite(smooth_l1_loss(torch.zeros(1, 2, 2), gt, mask)) and smooth_l1_loss(torch.zeros(1, 2, 2), gt, mask) == 0
+    assert torch.isfinite(smooth_l1_loss(torch.zeros(1, 2, 2), gt, mask))
+    assert smooth_l1_loss(torch.zeros(1, 2, 2), gt, mask) == 0
 
 
 def test_valid_mask_rule():
@@ -127,7 +131,8 @@ def test_every_loss_is_finite_and_minimised_near_the_target(loss):
     good = torch.log(sampling_gaussian(mu, 56, 0.5) + 1e-12)
     bad = torch.log(sampling_gaussian(mu + 7, 56, 0.5) + 1e-12)
     lg, lb = head_loss(cfg, head_from(good), gt, mask), head_loss(cfg, head_from(bad), gt, mask)
-    assert torch.isfinite(lg) and torch.isfinite(lb)
+    assert torch.isfinite(lg)
+    assert torch.isfinite(lb)
     assert lg < lb
 
 

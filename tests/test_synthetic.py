@@ -54,12 +54,15 @@ def splat_occluded(disp: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("seed", range(6))
 def test_warping_right_by_gt_reproduces_left(seed):
     p = render_pair(H, W, MAX_DISP, seed=seed)
-    assert p.left.shape == (H, W, 3) and p.left.dtype == np.uint8 and p.disparity.dtype == np.float32
+    assert p.left.shape == (H, W, 3)
+    assert p.left.dtype == np.uint8
+    assert p.disparity.dtype == np.float32
     vis = lr_consistent(p.disparity, p.disparity_right)
     # The left ground truth's own z-buffer agrees: what it finds occluded is (up to pixels on the
     # occluding edge itself, ~1-3 %) occluded according to the right-view ground truth too.
     occ = splat_occluded(p.disparity)
-    assert occ.sum() > 100 and (occ & vis).sum() <= 0.05 * occ.sum()
+    assert occ.sum() > 100
+    assert (occ & vis).sum() <= 0.05 * occ.sum()
     assert vis.mean() > 0.6
     err = np.abs(warp_right_to_left(p.right, p.disparity) - p.left.astype(np.float32)).mean(-1)
     assert err[vis].mean() < MAE_BOUND, err[vis].mean()
@@ -82,8 +85,10 @@ def test_disparity_is_exact_and_planar():
 def test_disparities_cover_the_range():
     ds = [render_pair(H, W, MAX_DISP, seed=s).disparity for s in range(3)]
     lo, hi = min(d.min() for d in ds), max(d.max() for d in ds)
-    assert lo >= 0 and lo < 0.1 * MAX_DISP
-    assert hi > 0.8 * MAX_DISP and hi < MAX_DISP
+    assert lo >= 0
+    assert lo < 0.1 * MAX_DISP
+    assert hi > 0.8 * MAX_DISP
+    assert hi < MAX_DISP
 
 
 def _tree_digest(root: Path) -> dict[str, str]:
@@ -99,10 +104,12 @@ def test_generator_layout_determinism_and_loader(tmp_path):
                                  frames_per_sequence=2)
     generate_synthetic_sceneflow(c, 5, height=H, width=W, max_disp=MAX_DISP, seed=4, test_fraction=0.4,
                                  frames_per_sequence=2)
-    assert meta["train"] == 3 and meta["test"] == 2
+    assert meta["train"] == 3
+    assert meta["test"] == 2
     da, db, dc = _tree_digest(a), _tree_digest(b), _tree_digest(c)
     assert da == db  # same seed -> identical bytes
-    assert da.keys() == dc.keys() and da != dc
+    assert da.keys() == dc.keys()
+    assert da != dc
     ft = a / "FlyingThings3D"
     assert (ft / "frames_finalpass/TRAIN/A/0000/left/0000.png").is_file()
     assert (ft / "frames_finalpass/TRAIN/A/0001/right/0000.png").is_file()  # frame 2 -> sequence 0001
@@ -110,7 +117,8 @@ def test_generator_layout_determinism_and_loader(tmp_path):
     assert (ft / "disparity/TRAIN/A/0000/left/0001.pfm").is_file()
 
     train, test = load_sceneflow(a, "train"), load_sceneflow(a, "test")
-    assert len(train) == 3 and len(test) == 2
+    assert len(train) == 3
+    assert len(test) == 2
     clean = load_sceneflow(a, "test", pass_="cleanpass")
     s, sc = test[1], clean[1]
     assert (s["left"] == sc["left"]).all()
@@ -135,4 +143,5 @@ def test_cli(tmp_path):
     out = tmp_path / "cli"
     assert mod.main([str(out), "--num", "3", "--height", "32", "--width", "64", "--max-disp", "24",
                      "--test-fraction", "0.34", "--no-progress"]) == 0
-    assert len(load_sceneflow(out, "train")) == 2 and len(load_sceneflow(out, "test")) == 1
+    assert len(load_sceneflow(out, "train")) == 2
+    assert len(load_sceneflow(out, "test")) == 1

@@ -88,21 +88,24 @@ BACKBONE_RUNS = {
 }
 
 
-@pytest.mark.parametrize("backbone", list(BACKBONE_RUNS))
+@pytest.mark.parametrize("backbone", [pytest.param(b, marks=pytest.mark.slow) if b == "psmnet" else b for b in BACKBONE_RUNS])
 def test_every_backbone_trains(backbone, data, tmp_path):
     which, crop, batch, steps, overrides = BACKBONE_RUNS[backbone]
     # The crop is the whole image and the set holds one batch: every step sees the same batch.
     cfg = tiny(tmp_path / backbone, data[which], backbone=backbone, crop_size=crop, batch_size=batch, max_steps=steps,
                eval_split="none", resume="latest", **overrides)
     result = train(cfg)
-    assert result["step"] == steps and result["resumed_from"] is None  # resume=latest without checkpoints: fresh start
+    assert result["step"] == steps
+    assert result["resumed_from"] is None  # resume=latest without checkpoints: fresh start
     loss = losses(tmp_path / backbone)
     assert sorted(loss) == list(range(1, steps + 1))
     values = [loss[s] for s in sorted(loss)]
     assert all(math.isfinite(v) for v in values), values
     assert values[-1] < values[0], f"{backbone} loss did not decrease: {values}"
     model = SGStereoModel.from_pretrained(tmp_path / backbone)
-    assert model.config.backbone == backbone and model.config.loss == "sg" and model.config.d_ext == 16
+    assert model.config.backbone == backbone
+    assert model.config.loss == "sg"
+    assert model.config.d_ext == 16
 
 
 # ============================================================================================
@@ -132,7 +135,8 @@ def test_resume_is_bit_identical(uninterrupted, tmp_path):
     shutil.copytree(out / "checkpoints" / "checkpoint_0", killed / "checkpoints" / "checkpoint_0")
     assert latest_checkpoint(killed).name == "checkpoint_0"
     resumed = train(TrainingConfig(**{**cfg.to_dict(), "output_dir": str(killed), "resume": "latest"}))
-    assert resumed["resumed_step"] == 3 and resumed["step"] == 6
+    assert resumed["resumed_step"] == 3
+    assert resumed["step"] == 6
     assert resumed["initial_metrics"] == result["initial_metrics"]  # carried by the checkpoint
 
     a, b = load_file(str(out / "model.safetensors")), load_file(str(killed / "model.safetensors"))
@@ -146,7 +150,8 @@ def test_resume_is_bit_identical(uninterrupted, tmp_path):
     assert [lb[s] for s in (4, 5, 6)] == [la[s] for s in (4, 5, 6)]
     assert resumed["metrics"] == result["metrics"]
     start = [r for r in log_records(killed) if r.get("event") == "start"]
-    assert start[-1]["step"] == 3 and start[-1]["resumed_from"].endswith("checkpoint_0")
+    assert start[-1]["step"] == 3
+    assert start[-1]["resumed_from"].endswith("checkpoint_0")
     # the next checkpoint number continues after the existing one (rotation never overwrites)
     assert sorted(p.name for p in (killed / "checkpoints").iterdir()) == ["checkpoint_0", "checkpoint_1"]
 
@@ -155,7 +160,9 @@ def test_resume_learning_rate_follows_schedule(uninterrupted):
     _, _, out = uninterrupted
     lrs = {r["step"]: r["lr"] for r in log_records(out) if "lr" in r}
     # lr logged after step s is the one of the next step (index s): 1e-3 for indices < 4, then 5e-4
-    assert lrs[3] == pytest.approx(1e-3) and lrs[4] == pytest.approx(5e-4) and lrs[6] == pytest.approx(5e-4)
+    assert lrs[3] == pytest.approx(1e-3)
+    assert lrs[4] == pytest.approx(5e-4)
+    assert lrs[6] == pytest.approx(5e-4)
 
 
 # ============================================================================================
@@ -169,12 +176,15 @@ def test_model_directory_and_card(uninterrupted):
     saved = load_file(str(out / "model.safetensors"))
     state = model.state_dict()
     assert all(torch.equal(state[k], v) for k, v in saved.items())
-    assert model.config.backbone == "msnet2d" and model.config.max_disp == 32
+    assert model.config.backbone == "msnet2d"
+    assert model.config.max_disp == 32
 
     results = json.loads((out / "eval_results.json").read_text())
     metrics, initial = results["metrics"], results["initial_metrics"]
-    assert metrics == result["metrics"] and initial == result["initial_metrics"]
-    assert metrics["images"] == 2 and initial["images"] == 2
+    assert metrics == result["metrics"]
+    assert initial == result["initial_metrics"]
+    assert metrics["images"] == 2
+    assert initial["images"] == 2
 
     card = ModelCard.load(out / "README.md")
     index = card.data.to_dict()["model-index"]
@@ -183,11 +193,16 @@ def test_model_directory_and_card(uninterrupted):
     assert set(by_type) == {"epe", "d1", "bad-1", "bad-2", "bad-3"}
     assert by_type["epe"].metric_value == pytest.approx(metrics["epe"], abs=1e-4)
     assert by_type["d1"].metric_value == pytest.approx(metrics["d1"], abs=1e-4)
-    assert by_type["epe"].dataset_type == "synthetic-sceneflow" and by_type["epe"].dataset_split == "test"
-    assert "sampling-gaussian" in card.data.tags and card.data.library_name == "transformers"
+    assert by_type["epe"].dataset_type == "synthetic-sceneflow"
+    assert by_type["epe"].dataset_split == "test"
+    assert "sampling-gaussian" in card.data.tags
+    assert card.data.library_name == "transformers"
     text = card.text
-    assert "before training" in text and f"{initial['epe']:.3f}" in text and f"{metrics['epe']:.3f}" in text
-    assert "multistep:4:5e-4" in text and "msnet2d" in text
+    assert "before training" in text
+    assert f"{initial['epe']:.3f}" in text
+    assert f"{metrics['epe']:.3f}" in text
+    assert "multistep:4:5e-4" in text
+    assert "msnet2d" in text
 
 
 def test_init_from_saved_and_official_checkpoints_and_push(uninterrupted, data, tmp_path, monkeypatch):
@@ -235,18 +250,23 @@ def test_kitti_fine_tune_from_saved_model(uninterrupted, tmp_path):
     cfg = tiny(tmp_path / "kitti_run", root, dataset="kitti2015", init_from=str(out), batch_size=1, max_steps=None,
                epochs=2, lr_schedule="multistep:1ep:1e-4", crop_size=(48, 96), checkpoint_every="1ep")
     result = train(cfg)
-    assert result["step"] == 4 and result["epoch"] == 2  # 2 training pairs (ids 0 and 2), batch 1
-    assert result["initial_metrics"]["images"] == 1 and math.isfinite(result["metrics"]["epe"])
+    assert result["step"] == 4
+    assert result["epoch"] == 2  # 2 training pairs (ids 0 and 2), batch 1
+    assert result["initial_metrics"]["images"] == 1
+    assert math.isfinite(result["metrics"]["epe"])
     lrs = {r["step"]: r["lr"] for r in log_records(tmp_path / "kitti_run") if "lr" in r}
-    assert lrs[1] == pytest.approx(1e-3) and lrs[2] == pytest.approx(1e-4)
+    assert lrs[1] == pytest.approx(1e-3)
+    assert lrs[2] == pytest.approx(1e-4)
     assert sorted(p.name for p in (tmp_path / "kitti_run" / "checkpoints").iterdir()) == ["checkpoint_0", "checkpoint_1"]
     card = ModelCard.load(tmp_path / "kitti_run" / "README.md")
-    assert card.data.eval_results[0].dataset_type == "kitti-2015" and card.data.eval_results[0].dataset_split == "val"
+    assert card.data.eval_results[0].dataset_type == "kitti-2015"
+    assert card.data.eval_results[0].dataset_split == "val"
 
 
 # ============================================================================================
 # Two processes on CPU: real data parallel
 # ============================================================================================
+@pytest.mark.slow
 def test_two_process_data_parallel(data, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "ACCELERATE_USE_CPU": "1", "OMP_NUM_THREADS": "1"}
@@ -261,15 +281,19 @@ def test_two_process_data_parallel(data, tmp_path):
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     ranks = json.loads((out / "logs" / "ranks.json").read_text())
     assert ranks["num_processes"] == 2
-    assert ranks["in_sync"] and len(ranks["parameter_digests"]) == 2  # identical parameters on both ranks
+    assert ranks["in_sync"]
+    assert len(ranks["parameter_digests"]) == 2  # identical parameters on both ranks
     first0, first1 = ranks["first_samples"]
-    assert len(first0) == len(first1) == 4 and not set(first0) & set(first1)  # each rank its own half of the data
+    assert len(first0) == len(first1) == 4
+    assert not set(first0) & set(first1)  # each rank its own half of the data
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["checkpoint_0"]  # exactly one checkpoint
     ckpt = sorted(p.name for p in (out / "checkpoints" / "checkpoint_0").iterdir())
-    assert ckpt.count("model.safetensors") == 1 and {"random_states_0.pkl", "random_states_1.pkl"} <= set(ckpt)
+    assert ckpt.count("model.safetensors") == 1
+    assert {"random_states_0.pkl", "random_states_1.pkl"} <= set(ckpt)
     assert [p.name for p in out.glob("*.safetensors")] == ["model.safetensors"]
     start = [r for r in log_records(out) if r.get("event") == "start"]
-    assert len(start) == 1 and start[0]["num_processes"] == 2  # one log, written by the main process
+    assert len(start) == 1
+    assert start[0]["num_processes"] == 2  # one log, written by the main process
     assert proc.stdout.count("held-out EPE after training") == 1
     SGStereoModel.from_pretrained(out)
 
@@ -278,8 +302,10 @@ def test_two_process_data_parallel(data, tmp_path):
 # Schedules, intervals, presets, command line
 # ============================================================================================
 def test_intervals():
-    assert parse_interval("500", 10) == 500 and parse_interval(500, 10) == 500
-    assert parse_interval("2ep", 10) == 20 and parse_interval("0.5ep", 10) == 5
+    assert parse_interval("500", 10) == 500
+    assert parse_interval(500, 10) == 500
+    assert parse_interval("2ep", 10) == 20
+    assert parse_interval("0.5ep", 10) == 5
     assert parse_interval(None, 10) == parse_interval("0", 10) == 0
     with pytest.raises(ValueError, match="checkpoint_every"):
         parse_interval("often", 10, "checkpoint_every")
@@ -292,12 +318,19 @@ def test_lr_schedules():
     assert lr(2000) == lr(4999) == pytest.approx(1e-4)
     assert lr(5000) == lr(7999) == pytest.approx(1e-5)
     g = lr_lambda_factory("200:1e-4,500:1e-5", 1e-3, 800, 10)  # the prefix may be left out; plain = steps
-    assert g(199) == 1.0 and g(200) == pytest.approx(0.1) and g(500) == pytest.approx(0.01)
+    assert g(199) == 1.0
+    assert g(200) == pytest.approx(0.1)
+    assert g(500) == pytest.approx(0.01)
     assert lr_lambda_factory("constant", 1e-3, 10, 1)(9) == 1.0
     one = lr_lambda_factory("onecycle:0.1", 2e-4, 1000, 10)
-    assert one(0) == pytest.approx(1 / 25) and one(99) == pytest.approx(1.0, abs=1e-2) and one(999) < 1e-4
+    assert one(0) == pytest.approx(1 / 25)
+    assert one(99) == pytest.approx(1.0, abs=1e-2)
+    assert one(999) < 1e-4
     cos = lr_lambda_factory("cosine:10", 1e-3, 110, 10)
-    assert cos(0) == pytest.approx(0.1) and cos(9) == 1.0 and cos(60) == pytest.approx(0.5) and cos(110) == 0.0
+    assert cos(0) == pytest.approx(0.1)
+    assert cos(9) == 1.0
+    assert cos(60) == pytest.approx(0.5)
+    assert cos(110) == 0.0
     for bad in ("linear", "multistep:", "multistep:5:1e-4,3:1e-5", "onecycle:2", "constant:3", "multistep:x:1"):
         with pytest.raises(ValueError):
             lr_lambda_factory(bad, 1e-3, 100, 10)
@@ -307,7 +340,9 @@ def test_main_job_defaults():
     cfg = config_from_args([])
     assert cfg == TrainingConfig()
     assert (cfg.backbone, cfg.dataset, cfg.loss, cfg.output_dir) == ("msnet2d", "synthetic", "sg", "outputs/sg-msnet2d-synthetic")
-    assert cfg.max_steps is None and cfg.epochs is None and MAIN_JOB_STEPS > 0
+    assert cfg.max_steps is None
+    assert cfg.epochs is None
+    assert MAIN_JOB_STEPS > 0
     preset = TrainingConfig.from_yaml(REPO_ROOT / "configs" / "synthetic_sg_msnet2d.yaml")
     assert preset.max_steps == MAIN_JOB_STEPS
     assert {**preset.to_dict(), "max_steps": None, "max_disp": None} == cfg.to_dict()  # the preset is the main job
@@ -318,9 +353,14 @@ def test_flags_override_yaml(tmp_path):
     cfg = config_from_args(["--config", str(REPO_ROOT / "configs" / "kitti_sg_msnet2d.yaml"), "--lr", "5e-4",
                             "--crop-size", "128", "256", "--data-root", "/data/kitti", "--no-eval-before-training",
                             "--max-grad-norm", "none", "--model-kwargs", '{"head_weights": [1, 1, 1, 1]}'])
-    assert cfg.lr == 5e-4 and cfg.crop_size == (128, 256) and cfg.data_root == "/data/kitti"
-    assert cfg.eval_before_training is False and cfg.max_grad_norm is None
-    assert cfg.lr_schedule == "multistep:200ep:1e-4,500ep:1e-5" and cfg.epochs == 800 and cfg.dataset == "kitti-mix"
+    assert cfg.lr == 5e-4
+    assert cfg.crop_size == (128, 256)
+    assert cfg.data_root == "/data/kitti"
+    assert cfg.eval_before_training is False
+    assert cfg.max_grad_norm is None
+    assert cfg.lr_schedule == "multistep:200ep:1e-4,500ep:1e-5"
+    assert cfg.epochs == 800
+    assert cfg.dataset == "kitti-mix"
     assert cfg.sg_config().head_weights == [1.0, 1.0, 1.0, 1.0]
     cfg.validate()
     bad = tmp_path / "bad.yaml"
@@ -338,17 +378,25 @@ def test_presets_are_valid(path):
         cfg.data_root = "/data"
     cfg.validate()
     sg = cfg.sg_config()
-    assert cfg.optimizer == "adamw" and (cfg.adam_beta1, cfg.adam_beta2) == (0.9, 0.999) and cfg.weight_decay == 1e-2
+    assert cfg.optimizer == "adamw"
+    assert (cfg.adam_beta1, cfg.adam_beta2) == (0.9, 0.999)
+    assert cfg.weight_decay == 1e-2
     stem = path.stem
     assert cfg.backbone == stem.split("_", 2)[2]
     if "_baseline_" in stem:
-        assert (sg.loss, sg.d_ext, sg.interpolation) == ("smooth_l1", 0, "trilinear") and sg.is_official
+        assert (sg.loss, sg.d_ext, sg.interpolation) == ("smooth_l1", 0, "trilinear")
+        assert sg.is_official
     else:
         assert (sg.loss, sg.d_ext, sg.interpolation) == ("sg", 16, "bilinear")
     if stem.startswith("sceneflow_"):
-        assert cfg.dataset == "sceneflow" and cfg.epochs == 20 and cfg.lr == 1e-3 and cfg.lr_schedule == "constant"
+        assert cfg.dataset == "sceneflow"
+        assert cfg.epochs == 20
+        assert cfg.lr == 1e-3
+        assert cfg.lr_schedule == "constant"
     if stem.startswith("kitti_"):
-        assert cfg.epochs == 800 and cfg.lr == 1e-3 and cfg.init_from
+        assert cfg.epochs == 800
+        assert cfg.lr == 1e-3
+        assert cfg.init_from
         f = lr_lambda_factory(cfg.lr_schedule, cfg.lr, 800, 1)
         assert [cfg.lr * f(e) for e in (0, 199, 200, 499, 500, 799)] == pytest.approx([1e-3, 1e-3, 1e-4, 1e-4, 1e-5, 1e-5])
 

@@ -51,7 +51,8 @@ def test_crop_same_window_for_images_and_maps(seed):
     out = t(coord_sample())
     x0, y0 = int(out["left"][0, 0, 0]), int(out["left"][1, 0, 0])
     yy, xx = np.mgrid[y0 : y0 + 16, x0 : x0 + 24]
-    assert out["left"].shape == (3, 16, 24) and out["left"].dtype == torch.float32
+    assert out["left"].shape == (3, 16, 24)
+    assert out["left"].dtype == torch.float32
     np.testing.assert_array_equal(out["left"][0].numpy(), xx)
     np.testing.assert_array_equal(out["left"][1].numpy(), yy)
     np.testing.assert_array_equal(out["right"][0].numpy(), xx)  # same window on the right image
@@ -78,7 +79,8 @@ def test_smaller_than_crop_is_padded_invalid():
     t = StereoTransform(crop_size=(48, 80), color=None, normalize="0-255")
     out = t(coord_sample())
     assert out["left"].shape == (3, 48, 80)
-    assert not out["valid"][H:, :].any() and not out["valid"][:, W:].any()
+    assert not out["valid"][H:, :].any()
+    assert not out["valid"][:, W:].any()
 
 
 def test_accepts_torch_chw_input():
@@ -135,7 +137,8 @@ def test_dataloader_workers_deterministic_and_different():
 
     a1, a2 = run(0)
     b1, b2 = run(0)
-    assert a1 == b1 and a2 == b2  # reproducible for a given seed
+    assert a1 == b1
+    assert a2 == b2  # reproducible for a given seed
     assert a1 != a2  # a new epoch draws new crops
     assert a1[0] != a1[1]  # worker 0 and worker 1 draw different crops from identical inputs
 
@@ -160,7 +163,8 @@ def test_dense_scale_valid_shrinks_around_invalid():
     out = t(s)
     assert out["disparity"].shape == (2 * H, 2 * W)
     v = out["valid"].numpy()
-    assert not v[20:24, 40:44].any() and v[:15].all()
+    assert not v[20:24, 40:44].any()
+    assert v[:15].all()
 
 
 def test_sparse_scale_jitter_scatters_points():
@@ -174,16 +178,19 @@ def test_sparse_scale_jitter_scatters_points():
     t = StereoTransform(crop_size=None, scale_range=(1.0, 1.0), color=None, sparse=True)
     out = t(s)
     v, d = out["valid"].numpy(), out["disparity"].numpy()
-    assert v.shape == (40, 60) and v.sum() == 3  # no interpolation: exactly the three points
+    assert v.shape == (40, 60)
+    assert v.sum() == 3  # no interpolation: exactly the three points
     for y, x, dd in pts:
-        assert v[2 * y, 2 * x] and d[2 * y, 2 * x] == 2 * dd
+        assert v[2 * y, 2 * x]
+        assert d[2 * y, 2 * x] == 2 * dd
     # downscaling: two points on one target pixel -> the closer (larger disparity) wins
     s["disparity"][:] = 0
     s["valid"][:] = False
     s["disparity"][4, 4], s["valid"][4, 4] = 3.0, True
     s["disparity"][4, 5], s["valid"][4, 5] = 7.0, True  # round(2.5) == round(2.0) == 2
     out = StereoTransform(crop_size=None, scale_range=(-1.0, -1.0), color=None, sparse=True)(s)
-    assert out["valid"].sum() == 1 and out["disparity"][2, 2] == 3.5
+    assert out["valid"].sum() == 1
+    assert out["disparity"][2, 2] == 3.5
 
 
 def test_max_disp_reapplied_after_scaling():
@@ -203,7 +210,8 @@ def test_symmetric_and_asymmetric_color_jitter():
         assert torch.equal(a["left"], a["right"])
         b = asym(random_sample(i))
         assert not torch.equal(b["left"], b["right"])
-        assert b["left"].min() >= 0 and b["left"].max() <= 255
+        assert b["left"].min() >= 0
+        assert b["left"].max() <= 255
 
 
 def test_color_jitter_operations():
@@ -214,7 +222,8 @@ def test_color_jitter_operations():
     np.testing.assert_allclose(ColorJitter.apply(img, base), img)
     np.testing.assert_allclose(ColorJitter.apply(img, {**base, "brightness": 1.5})[1, 1], 150.0)
     gray = ColorJitter.apply(img, {**base, "saturation": 0.0})
-    assert np.allclose(gray[..., 0], gray[..., 1]) and np.allclose(gray[..., 1], gray[..., 2])
+    assert np.allclose(gray[..., 0], gray[..., 1])
+    assert np.allclose(gray[..., 1], gray[..., 2])
     flat = np.full((2, 2, 3), 80.0, np.float32)  # grey pixels do not change hue
     np.testing.assert_allclose(ColorJitter.apply(flat, {**base, "hue": 0.1}), flat, atol=1e-3)
     np.testing.assert_allclose(
@@ -239,17 +248,20 @@ def test_normalize_modes():
     assert torch.allclose(normalize(one_std, "imagenet"), torch.ones(2, 3, 2, 2), atol=1e-5)
     u8 = torch.randint(0, 256, (3, 4, 5), dtype=torch.uint8)
     out = normalize(u8, "0-255")
-    assert out.dtype == torch.float32 and torch.equal(out, u8.float())
+    assert out.dtype == torch.float32
+    assert torch.equal(out, u8.float())
     assert torch.allclose(denormalize(normalize(u8, "imagenet"), "imagenet"), u8.float(), atol=1e-3)
     with pytest.raises(ValueError, match="mode"):
         normalize(u8, "unit")
-    assert normalization_for_backbone("igev") == "0-255" and normalization_for_backbone("psmnet") == "imagenet"
+    assert normalization_for_backbone("igev") == "0-255"
+    assert normalization_for_backbone("psmnet") == "imagenet"
 
 
 def test_eval_transform():
     s = coord_sample()
     out = EvalTransform(normalize="imagenet")(s)
-    assert out["left"].shape == (3, H, W) and out["left"].dtype == torch.float32
+    assert out["left"].shape == (3, H, W)
+    assert out["left"].dtype == torch.float32
     expected = normalize(torch.from_numpy(s["left"]).permute(2, 0, 1), "imagenet")
     assert torch.allclose(out["left"], expected, atol=1e-5)  # numpy path == normalize()
     assert torch.equal(out["disparity"], torch.from_numpy(s["disparity"]))
@@ -261,8 +273,10 @@ def test_eval_transform():
 def test_collate():
     t = StereoTransform(crop_size=(8, 16))
     batch = collate([t(coord_sample()) for _ in range(3)])
-    assert batch["left"].shape == (3, 3, 8, 16) and batch["valid"].shape == (3, 8, 16)
-    assert batch["valid"].dtype == torch.bool and batch["name"] == ["coords"] * 3
+    assert batch["left"].shape == (3, 3, 8, 16)
+    assert batch["valid"].shape == (3, 8, 16)
+    assert batch["valid"].dtype == torch.bool
+    assert batch["name"] == ["coords"] * 3
     e = EvalTransform()
     with pytest.raises(ValueError, match="different shapes"):
         collate([e(coord_sample()), e(coord_sample(20, 30))])

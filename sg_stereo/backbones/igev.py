@@ -496,7 +496,7 @@ def linear_lookup(volume: torch.Tensor, positions: torch.Tensor) -> torch.Tensor
 
 
 class CombinedGeoEncodingVolume:
-    """GEV pyramid + all-pairs correlation pyramid, built once per forward (float32), looked up per iteration.
+    """GEV pyramid + all-pairs correlation pyramid, built once per forward, looked up per iteration.
 
     Args:
         match_left, match_right: ``[B, 96, h, w]`` matching features.
@@ -540,7 +540,7 @@ class CombinedGeoEncodingVolume:
             corr = linear_lookup(self.corr_pyramid[level], x / scale - d / scale + delta)
             out.append(geo.view(b, h, w, -1))
             out.append(corr.view(b, h, w, -1))
-        return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous().float()
+        return torch.cat(out, dim=-1).permute(0, 3, 1, 2).contiguous()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -666,7 +666,7 @@ class IGEVBackbone(nn.Module):
         inp_list = [torch.relu(x[1]) for x in cnet_list]
         inp_list = [list(conv(i).split(conv.out_channels // 3, dim=1)) for i, conv in zip(inp_list, self.context_zqr_convs)]
 
-        geo_fn = CombinedGeoEncodingVolume(match_left.float(), match_right.float(), gev.float(), self.shift0,
+        geo_fn = CombinedGeoEncodingVolume(match_left, match_right, gev, self.shift0,
                                            radius=self.corr_radius, num_levels=self.corr_levels)
         disp = init_disp
         iterates = []
@@ -681,5 +681,5 @@ class IGEVBackbone(nn.Module):
 
         if test_mode:
             return BackboneOutput(logits=(logits,), init_disparity=None, iterates=tuple(iterates))
-        init_disp_up = context_upsample(init_disp * 4.0, spx_pred.float())  # [B, H, W]
+        init_disp_up = context_upsample(init_disp * 4.0, spx_pred)  # [B, H, W]
         return BackboneOutput(logits=(logits,), init_disparity=init_disp_up, iterates=tuple(iterates))

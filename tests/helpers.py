@@ -1,0 +1,136 @@
+"""Helpers shared by the test modules: the reference networks' data, thread control, small pairs.
+
+Import as ``from helpers import ...`` (pytest puts ``tests/`` on ``sys.path``). Everything a test reads
+lives in the repository: ``tests/reference/`` holds the official key lists, BatchNorm statistics and
+float64 outputs (see its README); the reference weights are re-drawn here from their recipe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+import zlib
+from pathlib import Path
+
+import torch
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+REFERENCE_DIR = REPO_ROOT / "tests" / "reference"
+#: The fixtures as handed to the project (beside the checkout); only the test that checks this folder's
+#: weight recipe against the original reads it, and it is optional (override with SG_STEREO_SHARED_REFERENCE).
+SHARED_REFERENCE_DIR = Path(os.environ.get("SG_STEREO_SHARED_REFERENCE", REPO_ROOT.parent / "shared" / "reference"))
+
+#: sg_stereo backbone name -> file stem under ``tests/reference``.
+REFERENCE_NAMES = {"psmnet": "psmnet", "gwcnet-g": "gwcnet_g", "msnet2d": "msnet2d", "msnet3d": "msnet3d", "igev": "igev"}
+
+#: Input size ``(H, W)`` of each float64 fixture (PSMNet's widest pooling branch needs 256 px).
+FIXTURE64_SIZE = {"psmnet": (256, 512), "gwcnet-g": (64, 256), "msnet2d": (64, 256), "msnet3d": (64, 256), "igev": (64, 256)}
+
+
+def _stem(name: str) -> str:
+    return REFERENCE_NAMES.get(name, name)
+
+
+# ------------------------------------------------------------------------------ reference weights
+
+
+def reference_tensor(key: str, shape, dtype: str = "float32") -> torch.Tensor:
+    """One tensor of the deterministic reference weights.
+
+    Each key seeds its own generator with the CRC32 of its name, so the weights follow from the key list
+    alone: integer tensors (``num_batches_tracked``) are zero; running variances ``0.5 + U[0, 1)``;
+    running means ``0.1 N(0, 1)``; other vectors (biases, norm weights) ``base + 0.1 N(0, 1)`` with base 1
+    for a ``weight`` and 0 otherwise; every other tensor ``N(0, 1) * sqrt(2 / fan_in)``.
+    """
+    shape = tuple(shape)
+    if dtype.startswith("int") or key.endswith("num_batches_tracked"):
+        return torch.zeros(shape, dtype=torch.long)
+    generator = torch.Generator().manual_seed(zlib.crc32(key.encode()))
+    if key.endswith("running_var"):
+        return torch.rand(shape, generator=generator) + 0.5
+    if key.endswith("running_mean"):
+        return torch.randn(shape, generator=generator) * 0.1
+    if len(shape) <= 1:
+        return torch.randn(shape, generator=generator) * 0.1 + (1.0 if key.endswith("weight") else 0.0)
+    return torch.randn(shape, generator=generator) * math.sqrt(2.0 / math.prod(shape[1:]))
+
+
+def reference_keys(name: str) -> dict:
+    """The official state-dict keys of ``name`` in order, each ``{"shape": [...], "dtype": ...}``."""
+    with open(REFERENCE_DIR / f"{_stem(name)}.keys.json") as f:
+        return json.load(f)
+
+
+def reference_state_dict(name: str) -> dict[str, torch.Tensor]:
+    """The official-named reference state dict of ``name`` (e.g. ``"psmnet"`` or ``"gwcnet_g"``): drawn
+    tensors, with the shipped, calibrated BatchNorm running statistics."""
+    from safetensors.torch import load_file
+
+    state = {k: reference_tensor(k, v["shape"], v.get("dtype", "float32")) for k, v in reference_keys(name).items()}
+    for key, value in load_file(str(REFERENCE_DIR / f"{_stem(name)}.bnstats.safetensors")).items():
+        if key not in state or state[key].shape != value.shape:
+            raise KeyError(f"{_stem(name)}.bnstats.safetensors: {key} does not match the key list")
+        state[key] = value
+    return state
+
+
+# ------------------------------------------------------------------------------ float64 fixtures
+
+
+def reference_inputs64(name: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The float64 fixture's input pair: ``torch.manual_seed(0)``, two float32 draws, then ``.double()``
+    (``randn`` for the ImageNet-normalised nets, ``rand * 255`` for IGEV)."""
+    h, w = FIXTURE64_SIZE[name]
+    torch.manual_seed(0)
+    if name == "igev":
+        left, right = torch.rand(1, 3, h, w) * 255, torch.rand(1, 3, h, w) * 255
+    else:
+        left, right = torch.randn(1, 3, h, w), torch.randn(1, 3, h, w)
+    return left.double(), right.double()
+
+
+def reference_fixture64(name: str) -> dict[str, torch.Tensor]:
+    """The official networks' float64 outputs for ``name`` plus ``left`` / ``right`` (re-drawn, checked
+    against the fingerprint stored with the outputs). Keys ``KEY.rows`` (PSMNet) give the rows of the
+    full tensor that ``KEY`` keeps; see :func:`select_rows`."""
+    from safetensors.torch import load_file
+
+    fixture = load_file(str(REFERENCE_DIR / f"{_stem(name)}.fixture64.safetensors"))
+    left, right = reference_inputs64(name)
+    for side, image in (("left", left), ("right", right)):
+        head = fixture.pop(f"{side}_head")
+        if not torch.equal(image.flatten()[: head.numel()], head):
+            raise AssertionError(
+                f"the re-drawn {side} input of {name} differs from the fixture's (torch's seeded generator changed?)"
+            )
+        fixture[side] = image
+    return fixture
+
+
+def select_rows(ours: torch.Tensor, fixture: dict[str, torch.Tensor], key: str) -> torch.Tensor:
+    """``ours`` reduced to the rows the fixture keeps for ``key`` (every row unless ``key.rows`` exists)."""
+    rows = fixture.get(f"{key}.rows")
+    return ours if rows is None else ours.index_select(-2, rows)
+
+
+def max_abs_diff(ours: torch.Tensor, reference: torch.Tensor) -> float:
+    """``max |ours - reference|`` after reshaping ``ours`` to the reference's shape (same element count)."""
+    if ours.numel() != reference.numel():
+        raise AssertionError(f"shape mismatch: {tuple(ours.shape)} vs {tuple(reference.shape)}")
+    return (ours.reshape(reference.shape).to(reference.dtype) - reference).abs().max().item()
+
+
+# ------------------------------------------------------------------------------ threads
+
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """Run a block with ``n`` intra-op threads, then restore the previous count."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
