@@ -16,7 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sg_stereo.configuration_sg import BACKBONE_NAMES  # noqa: E402
+from sg_stereo.backbones import backbone_names  # noqa: E402
 from sg_stereo.convert import from_official  # noqa: E402
 from sg_stereo.model_card import render_model_card  # noqa: E402
 from sg_stereo.modeling_sg import count_parameters  # noqa: E402
@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("checkpoint", help="official checkpoint file")
     parser.add_argument("output_dir", help="directory to write (save_pretrained layout)")
-    parser.add_argument("--backbone", required=True, choices=BACKBONE_NAMES)
+    parser.add_argument("--backbone", required=True, choices=backbone_names())
     parser.add_argument("--max-disp", type=int, default=192)
     parser.add_argument("--d-ext", type=int, default=0, help="range extension (0 = the official network)")
     parser.add_argument("--interpolation", default="trilinear", choices=("bilinear", "trilinear"))

@@ -1,11 +1,11 @@
 #!/usr/bin/env python
-"""Evaluate an sg_stereo model on SceneFlow, KITTI 2012/2015 or Middlebury.
+"""Evaluate an sg_stereo model on SceneFlow, KITTI 2012/2015, Middlebury or a synthetic set.
 
     python scripts/evaluate.py --model outputs/msnet2d-sg --dataset kitti2015 --data-root data/kitti2015 \\
         --split val --output-json kitti15_val.json
 
-Reports EPE (px), D1 (% of pixels with error > 3 px and > 5 %) and bad-1/2/3 (%): on SceneFlow over
-pixels with ``0 < gt < max_disp``; on KITTI over the ``all`` (disp_occ) and ``noc`` (disp_noc) masks,
+Reports EPE (px), D1 (% of pixels with error > 3 px and > 5 %) and bad-1/2/3 (%): on SceneFlow (and the
+synthetic SceneFlow-format sets) over pixels with ``0 < gt < max_disp``; on KITTI over the ``all`` (disp_occ) and ``noc`` (disp_noc) masks,
 with bg/fg splits from ``obj_map`` on KITTI 2015; on Middlebury over all (and non-occluded) pixels.
 Each row gives the mean over images and, as "(pooled)", the value over all pixels of all images.
 ``--save-kitti-submission DIR`` writes the predictions as the benchmark's 16-bit PNGs named like
@@ -31,7 +31,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--output-json", default=None, help="write the summary and per-image metrics here")
     p.add_argument("--save-kitti-submission", default=None, metavar="DIR", help="write 16-bit PNG predictions (KITTI format) to DIR")
     p.add_argument("--max-images", type=int, default=None, help="only the first N pairs")
-    p.add_argument("--max-disp", type=float, default=None, help="score only pixels with gt < MAX_DISP (default: the model's max_disp on SceneFlow, none elsewhere)")
+    p.add_argument("--max-disp", type=float, default=None, help="score only pixels with gt < MAX_DISP (default: the model's max_disp on SceneFlow/synthetic, none elsewhere)")
     p.add_argument("--pass", dest="pass_", default="finalpass", choices=["finalpass", "cleanpass"], help="SceneFlow render pass")
     p.add_argument("--list-file", default=None, help="SceneFlow: a GwcNet-style list of 'left right disparity' paths")
     p.add_argument("--resolution", default="F", choices=["F", "H", "Q"], help="Middlebury (MiddEval3) resolution")
@@ -45,19 +45,24 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from sg_stereo.evaluation import DEFAULT_SPLITS, evaluate, format_summary, load_eval_dataset
+    from sg_stereo.evaluation import DEFAULT_SPLITS, evaluate, evaluation_max_disp, format_summary, load_eval_dataset
+    from sg_stereo import SGConfig
     from sg_stereo.inference import StereoPredictor
 
-    predictor = StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size, padding_mode=args.padding)
     kwargs = {}
-    if args.dataset == "sceneflow":
+    if args.dataset in ("sceneflow", "synthetic"):
         kwargs = {"pass_": args.pass_, "list_file": args.list_file}
     elif args.dataset == "middlebury":
         kwargs = {"resolution": args.resolution}
-    max_disp = args.max_disp
-    if args.dataset == "sceneflow" and max_disp is None:
-        max_disp = predictor.config.max_disp
-    dataset = load_eval_dataset(args.dataset, args.data_root, args.split, max_disp=max_disp, **kwargs)
+    try:  # a missing or malformed model / dataset folder: one line, exit status 2 (checked before the weights load)
+        config = SGConfig.from_pretrained(args.model)
+        max_disp = evaluation_max_disp(args.dataset, config.max_disp, args.max_disp)
+        dataset = load_eval_dataset(args.dataset, args.data_root, args.split, max_disp=max_disp, **kwargs)
+        predictor = StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size,
+                                    padding_mode=args.padding)
+    except (OSError, ValueError) as error:
+        print("error: " + " ".join(str(error).split()), file=sys.stderr)
+        return 2
     result = evaluate(
         predictor,
         dataset,

@@ -12,19 +12,47 @@ also ``left_uncertainty.pfm`` and ``left_uncertainty_color.png``; with ``--focal
 
 Folders of pairs: pass two directories; images are matched by file name (every left image needs a
 right image of the same name), outputs are named after the left images, and a progress bar is shown.
+A pair that cannot be predicted (an unreadable image, a right image of another size than its left
+image) is skipped: the other pairs are written and a summary names the broken files at the end.
+
+Exit status: 0 every pair was predicted; 1 some pair could not be predicted (the outputs of the
+others are written, the broken files are listed on stderr); 2 an argument error (bad option, missing
+file, folder or model directory, a model that cannot be loaded), reported as one ``error:`` line.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import re
 import sys
 from pathlib import Path
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
+EXIT_PAIRS_FAILED = 1
+EXIT_USAGE = 2
+#: ``owner/name``: tried on the Hugging Face Hub when no such local directory exists.
+HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
+
+
+class UsageError(SystemExit):
+    """An argument error: ``error: <message>`` (one line) on stderr, exit status 2."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(EXIT_USAGE)
+        self.message = " ".join(str(message).split())  # one line
+
+    def __str__(self) -> str:
+        return f"error: {self.message}"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse prints the usage and exits; we report one line
+        raise UsageError(f"{message} (see --help)")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p = _Parser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("left", help="left image, or a folder of left images")
     p.add_argument("right", help="right image, or a folder of right images (same file names)")
     p.add_argument("--model", required=True, help="a save_pretrained directory (or Hub id) of an SGStereoModel")
@@ -41,29 +69,76 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = p.parse_args(argv)
     if (args.focal is None) != (args.baseline is None):
         p.error("--focal and --baseline must be given together")
+    for name in ("focal", "baseline", "max_color"):
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and value > 0):
+            p.error(f"--{name.replace('_', '-')} must be a positive number, got {value:g}")
+    if args.batch_size < 1:
+        p.error(f"--batch-size must be at least 1, got {args.batch_size}")
     return args
+
+
+def check_model(model: str) -> None:
+    """A local ``save_pretrained`` directory, or a Hub id when no such directory exists."""
+    path = Path(model)
+    if path.is_dir():
+        if not (path / "config.json").is_file():
+            raise UsageError(f"--model {model}: not a save_pretrained directory (it has no config.json)")
+    elif path.exists():
+        raise UsageError(f"--model {model}: not a directory")
+    elif not HUB_ID.fullmatch(model) or path.parent.is_dir():  # "outputs/run" with ./outputs: a local path
+        raise UsageError(f"--model {model}: directory does not exist")
+
+
+def check_device(device: str | None) -> None:
+    if device is None:
+        return
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError) as exc:
+        raise UsageError(f"--device {device}: {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise UsageError(f"--device {device}: CUDA is not available on this machine")
 
 
 def list_pairs(left: Path, right: Path) -> list[tuple[Path, Path]]:
     """``[(left, right)]``: one pair of files, or two folders matched by file name."""
+    for p in (left, right):
+        if not p.exists():
+            raise UsageError(f"{p} does not exist")
     if left.is_dir() != right.is_dir():
-        raise SystemExit(f"error: LEFT and RIGHT must both be files or both be folders ({left}, {right})")
+        raise UsageError(f"LEFT and RIGHT must both be files or both be folders ({left}, {right})")
     if not left.is_dir():
-        for p in (left, right):
-            if not p.is_file():
-                raise SystemExit(f"error: {p} does not exist")
         return [(left, right)]
     lefts = {p.name: p for p in sorted(left.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
     rights = {p.name: p for p in sorted(right.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
     if not lefts:
-        raise SystemExit(f"error: {left} contains no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+        raise UsageError(f"{left} contains no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
     missing = sorted(set(lefts) - set(rights))
     if missing:
-        raise SystemExit(f"error: no right image for {len(missing)} left image(s), e.g. {right / missing[0]} (pairs are matched by file name)")
+        raise UsageError(f"no right image for {len(missing)} left image(s), e.g. {right / missing[0]} (pairs are matched by file name)")
     extra = sorted(set(rights) - set(lefts))
     if extra:
         print(f"warning: ignoring {len(extra)} right image(s) without a left image, e.g. {right / extra[0]}", file=sys.stderr)
     return [(lefts[n], rights[n]) for n in sorted(lefts)]
+
+
+def check_output(output: str) -> None:
+    if Path(output).exists() and not Path(output).is_dir():
+        raise UsageError(f"--output {output}: not a folder")
+
+
+def output_folder(output: str) -> Path:
+    out = Path(output)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise UsageError(f"--output {output}: not a folder") from None
+    except OSError as exc:
+        raise UsageError(f"--output {output}: cannot create it: {exc.strerror or exc}") from None
+    return out
 
 
 def write_outputs(result, stem: str, out: Path, uncertainty: bool, colormap: str) -> list[Path]:
@@ -84,39 +159,85 @@ def write_outputs(result, stem: str, out: Path, uncertainty: bool, colormap: str
     return written
 
 
-def main(argv=None) -> int:
-    args = parse_args(argv)
-    pairs = list_pairs(Path(args.left), Path(args.right))
+def load_predictor(args: argparse.Namespace):
+    from sg_stereo.inference import COLORMAPS, StereoPredictor
 
+    if args.colormap not in COLORMAPS:
+        raise UsageError(f"--colormap must be one of {', '.join(sorted(COLORMAPS))}, got {args.colormap!r}")
+    check_device(args.device)
+    if not Path(args.model).is_dir():  # a Hub id: its retries would log warnings before our error line
+        from huggingface_hub.utils import logging as hub_logging
+
+        hub_logging.set_verbosity_error()
+    try:
+        return StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size, padding_mode=args.padding)
+    except Exception as exc:  # noqa: BLE001  (a broken directory, a Hub id that cannot be fetched: one line)
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        where = "" if Path(args.model).is_dir() else "directory does not exist and "
+        raise UsageError(f"--model {args.model}: {where}cannot load the model: {reason}") from None
+
+
+def predict_pairs(predictor, pairs, args, out: Path, folder: bool) -> list[tuple[Path, Path, str]]:
+    """Predict and write every pair; returns ``(left, right, reason)`` of the pairs that failed."""
     from tqdm.auto import tqdm
 
-    from sg_stereo.inference import StereoPredictor
-
-    predictor = StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size, padding_mode=args.padding)
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    options = dict(
-        focal_length=args.focal,
-        baseline=args.baseline,
-        colormap=args.colormap,
-        color_range=None if args.max_color is None else (0.0, args.max_color),
-    )
-    folder = len(pairs) > 1 or Path(args.left).is_dir()
+    options = {
+        "focal_length": args.focal,
+        "baseline": args.baseline,
+        "colormap": args.colormap,
+        "color_range": None if args.max_color is None else (0.0, args.max_color),
+    }
+    failed: list[tuple[Path, Path, str]] = []
     bar = tqdm(total=len(pairs), unit="pair", disable=not folder)
     for start in range(0, len(pairs), args.batch_size):
         chunk = pairs[start : start + args.batch_size]
-        results = predictor.predict([str(l) for l, _ in chunk], [str(r) for _, r in chunk], **options)
-        for (left, _), result in zip(chunk, results):
-            written = write_outputs(result, left.stem, out, args.uncertainty, args.colormap)
-            if not folder:
-                for path in written:
-                    print(path)
+        loaded = []
+        for left, right in chunk:  # load first: a broken pair must not take its batch down
+            try:
+                loaded.append((left, *predictor.prepare_pair(str(left), str(right))))
+            except (ValueError, TypeError) as exc:
+                failed.append((left, right, str(exc)))
+        if loaded:
+            results = predictor.predict([lt for _, lt, _ in loaded], [rt for _, _, rt in loaded], value_range="0-255", **options)
+            for (left, _, _), result in zip(loaded, results):
+                written = write_outputs(result, left.stem, out, args.uncertainty, args.colormap)
+                if not folder:
+                    for path in written:
+                        print(path)
         bar.update(len(chunk))
     bar.close()
+    return failed
+
+
+def main(argv=None) -> int:
+    """Run the command line; argument errors raise :class:`UsageError` (a ``SystemExit``)."""
+    args = parse_args(argv)
+    pairs = list_pairs(Path(args.left), Path(args.right))
+    check_model(args.model)
+    check_output(args.output)
+    predictor = load_predictor(args)
+    out = output_folder(args.output)  # made once the model is loaded: no empty folder after an error
+    folder = len(pairs) > 1 or Path(args.left).is_dir()
+    failed = predict_pairs(predictor, pairs, args, out, folder)
+    done = len(pairs) - len(failed)
     if folder:
-        print(f"wrote predictions of {len(pairs)} pairs to {out}")
-    return 0
+        print(f"wrote predictions of {done} pairs to {out}")
+    if not failed:
+        return 0
+    print(f"error: {len(failed)} of {len(pairs)} pairs could not be predicted:", file=sys.stderr)
+    for left, right, reason in failed:
+        print(f"  {left} | {right}: {reason}", file=sys.stderr)
+    return EXIT_PAIRS_FAILED
+
+
+def run(argv=None) -> int:
+    """:func:`main` as a command: a :class:`UsageError` becomes its ``error:`` line and exit status 2."""
+    try:
+        return main(argv)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run())

@@ -1,6 +1,6 @@
 """`SGConfig`: the one configuration object of every sg_stereo model.
 
-The disparity-bin convention (see ``DESIGN.md`` §1): with ``D = max_disp + 2 * d_ext`` full-resolution
+The disparity-bin convention (``docs/bins.md``): with ``D = max_disp + 2 * d_ext`` full-resolution
 bins, the cost volume has ``D / 4`` bins at 1/4 resolution; quarter bin ``i`` is the shift
 ``i - d_ext / 4`` and stands for the disparity ``4 * i - d_ext`` pixels.
 """
@@ -11,29 +11,17 @@ from typing import Any, Sequence
 
 from transformers import PretrainedConfig
 
-BACKBONE_NAMES = ("psmnet", "gwcnet-g", "msnet2d", "msnet3d", "igev")
 LOSS_NAMES = ("sg", "smooth_l1", "l1", "ce", "laplacian_ce")
 INTERPOLATION_MODES = ("bilinear", "trilinear")
 
-#: Official per-head loss weights, in the official head order.
-OFFICIAL_HEAD_WEIGHTS = {
-    "psmnet": (0.5, 0.7, 1.0),
-    "gwcnet-g": (0.5, 0.5, 0.7, 1.0),
-    "msnet2d": (0.5, 0.5, 0.7, 1.0),
-    "msnet3d": (0.5, 0.5, 0.7, 1.0),
-    # IGEV: the initial (GEV) disparity has weight 1.0; the GRU iterates get gamma-decayed weights.
-    "igev": (1.0,),
-}
 
-#: The quarter-resolution bin count ``D / 4`` must be divisible by this for the backbone's strided
-#: 3D encoder-decoder to restore the same number of bins (MSNet2D's bins are channels: any count).
-BIN_MULTIPLE = {"psmnet": 4, "gwcnet-g": 4, "msnet2d": 1, "msnet3d": 4, "igev": 8}
+def _backbone_class(name: Any):
+    """The registered model class of backbone ``name`` (its facts: head weights, multiples, ...)."""
+    from .backbones import backbone_names, get_backbone_class
 
-#: Input height and width must be multiples of this.
-INPUT_MULTIPLE = {"psmnet": 16, "gwcnet-g": 16, "msnet2d": 16, "msnet3d": 16, "igev": 32}
-
-#: How each backbone expects its input images (``DESIGN.md`` §3).
-NORMALIZATION = {"psmnet": "imagenet", "gwcnet-g": "imagenet", "msnet2d": "imagenet", "msnet3d": "imagenet", "igev": "0-255"}
+    if not isinstance(name, str) or name not in backbone_names():
+        raise ValueError(f"SGConfig.backbone must be one of {list(backbone_names())}, got {name!r}")
+    return get_backbone_class(name)
 
 
 def _choice(field: str, value: Any, allowed: Sequence[str]) -> str:
@@ -61,7 +49,8 @@ class SGConfig(PretrainedConfig):
 
     Args:
         backbone (`str`, defaults to `"msnet2d"`):
-            The stereo network: one of `"psmnet"`, `"gwcnet-g"`, `"msnet2d"`, `"msnet3d"`, `"igev"`.
+            The stereo network: a registered backbone name (`sg_stereo.backbones.backbone_names()`:
+            `"psmnet"`, `"gwcnet-g"`, `"msnet2d"`, `"msnet3d"`, `"igev"`).
         max_disp (`int`, defaults to 192):
             The official disparity range `[0, max_disp)` in pixels. A positive multiple of 16.
         d_ext (`int`, defaults to 16):
@@ -85,8 +74,8 @@ class SGConfig(PretrainedConfig):
         laplace_b (`float`, defaults to 0.8):
             Scale of the Laplacian target of `loss="laplacian_ce"`, in bins. `> 0`.
         head_weights (`list[float]`, *optional*):
-            Loss weight of every training head in the official order. Defaults to the official weights
-            (PSMNet 0.5/0.7/1.0; GwcNet-g and MSNet 0.5/0.5/0.7/1.0; IGEV 1.0 for the initial disparity).
+            Loss weight of every training head in the official order. Defaults to the backbone model's
+            ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
         min_valid_disp (`float`, defaults to 0.0), max_valid_disp (`float`, *optional*):
             Training pixels are valid when `min_valid_disp < gt < max_valid_disp` (default `max_disp`).
         train_iters (`int`, defaults to 22), valid_iters (`int`, defaults to 32):
@@ -151,7 +140,7 @@ class SGConfig(PretrainedConfig):
         Called by ``__init__``, after ``from_pretrained`` overrides, and by :class:`SGStereoModel` before
         it builds a network, so attributes changed by hand are checked too.
         """
-        self.backbone = _choice("backbone", self.backbone, BACKBONE_NAMES)
+        facts = _backbone_class(self.backbone)
         self.max_disp = _integer("max_disp", self.max_disp)
         if self.max_disp <= 0 or self.max_disp % 16:
             raise ValueError(f"SGConfig.max_disp must be a positive multiple of 16, got {self.max_disp!r}")
@@ -159,7 +148,7 @@ class SGConfig(PretrainedConfig):
         if self.d_ext < 0 or self.d_ext % 4:
             raise ValueError(f"SGConfig.d_ext must be a non-negative multiple of 4, got {self.d_ext!r}")
         bins = (self.max_disp + 2 * self.d_ext) // 4
-        multiple = BIN_MULTIPLE[self.backbone]
+        multiple = facts.bin_multiple
         if bins % multiple:
             raise ValueError(
                 f"SGConfig.max_disp={self.max_disp} and d_ext={self.d_ext} give max_disp/4 + d_ext/2 = {bins} "
@@ -177,13 +166,13 @@ class SGConfig(PretrainedConfig):
         self.laplace_b = _number("laplace_b", self.laplace_b)
         if not self.laplace_b > 0:
             raise ValueError(f"SGConfig.laplace_b must be > 0, got {self.laplace_b!r}")
-        weights = OFFICIAL_HEAD_WEIGHTS[self.backbone] if self.head_weights is None else self.head_weights
+        weights = facts.official_head_weights if self.head_weights is None else self.head_weights
         if isinstance(weights, (str, bytes)) or not hasattr(weights, "__len__"):
             raise ValueError(f"SGConfig.head_weights must be a list of numbers, got {weights!r}")
         weights = [_number("head_weights", w) for w in weights]
         if not weights or any(w < 0 for w in weights):
             raise ValueError(f"SGConfig.head_weights must be a non-empty list of non-negative numbers, got {weights!r}")
-        expected = len(OFFICIAL_HEAD_WEIGHTS[self.backbone])
+        expected = len(facts.official_head_weights)
         if len(weights) != expected:
             raise ValueError(f"SGConfig.head_weights must have {expected} entries for backbone {self.backbone!r}, got {len(weights)}")
         self.head_weights = weights
@@ -221,13 +210,18 @@ class SGConfig(PretrainedConfig):
 
     @property
     def input_multiple(self) -> int:
-        """Input height and width must be multiples of this."""
-        return INPUT_MULTIPLE[self.backbone]
+        """Input height and width must be multiples of this (the backbone's own fact)."""
+        return _backbone_class(self.backbone).input_multiple
+
+    @property
+    def min_input_size(self) -> int:
+        """Input height and width must be at least this (PSMNet's widest pooling branch: 256)."""
+        return _backbone_class(self.backbone).min_input_size
 
     @property
     def normalization(self) -> str:
         """`"imagenet"` (mean/std on [0, 1]) or `"0-255"` (raw pixel values, IGEV)."""
-        return NORMALIZATION[self.backbone]
+        return _backbone_class(self.backbone).normalization
 
     @property
     def is_official(self) -> bool:

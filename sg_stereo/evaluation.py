@@ -4,16 +4,24 @@
 :mod:`sg_stereo.data`, or any sequence of sample dicts), with :class:`~sg_stereo.StereoPredictor`
 (full images, padded and unpadded), and scores the prediction with
 :class:`~sg_stereo.metrics.MetricAccumulator` (EPE, D1, bad-1/2/3; per image and over the set) on
-each available mask:
+each available mask.
 
-* ``all``: the sample's ``valid`` (KITTI: ``disp_occ``, i.e. all pixels with ground truth;
-  SceneFlow: ``0 < gt < max_disp``; Middlebury: finite ground truth);
+**The masking rule** (the one rule of the package: ``scripts/evaluate.py`` and the evaluations that
+:mod:`sg_stereo.training` writes into ``eval_results.json`` and the model card both go through
+:func:`evaluate`):
+
+* ``all``: the sample's ``valid`` and ``0 < gt``, finite: KITTI ``disp_occ`` (all pixels with ground
+  truth), Middlebury finite ground truth, SceneFlow-format sets (``sceneflow``, ``synthetic``)
+  ``0 < gt < max_disp``;
 * ``noc``: ``valid_noc`` when the sample has it (KITTI ``disp_noc``, Middlebury ``mask0nocc``);
 * KITTI 2015 (samples with an ``obj_map``): ``all_bg``/``all_fg`` and ``noc_bg``/``noc_fg``, with
   ``obj_map > 0`` the foreground (the benchmark's D1-bg / D1-fg / D1-all).
 
-With ``max_disp`` every mask also requires ``gt < max_disp``. Samples without ground truth (test
-splits) are only predicted (e.g. to write a KITTI submission).
+The upper bound ``gt < max_disp`` is applied to the SceneFlow-format sets only, with ``max_disp`` the
+model's range by default (the PSMNet/GwcNet/MSNet SceneFlow protocol); KITTI and Middlebury are scored
+on every pixel with ground truth, as their benchmarks are (whatever the model's range). An explicit
+``max_disp`` restricts every mask of every dataset. Samples without ground truth (test splits) are only
+predicted (e.g. to write a KITTI submission).
 
 ``evaluate`` returns a JSON-serialisable dict::
 
@@ -39,14 +47,47 @@ import torch
 
 from .inference import StereoPredictor
 from .metrics import METRIC_NAMES, MetricAccumulator
+from .model_card import DATASETS
 from .modeling_sg import SGStereoModel
 
-__all__ = ["EVAL_DATASETS", "evaluate", "format_summary", "load_eval_dataset", "sample_masks"]
+__all__ = ["EVAL_DATASETS", "dataset_root", "evaluate", "evaluation_max_disp", "format_summary", "load_eval_dataset",
+           "sample_masks"]
 
-#: Dataset names understood by :func:`load_eval_dataset` (and ``scripts/evaluate.py``).
-EVAL_DATASETS = ("sceneflow", "kitti2012", "kitti2015", "middlebury")
-#: The default split of each dataset for evaluation.
-DEFAULT_SPLITS = {"sceneflow": "test", "kitti2012": "val", "kitti2015": "val", "middlebury": "train"}
+#: Dataset names understood by :func:`load_eval_dataset` (and ``scripts/evaluate.py``): the package's one
+#: table of datasets, :data:`sg_stereo.model_card.DATASETS`.
+EVAL_DATASETS = tuple(DATASETS)
+#: The SceneFlow-format datasets, scored on ``gt < max_disp`` (see the masking rule above).
+SCENEFLOW_FORMAT = ("synthetic", "sceneflow")
+#: The default split of each dataset for evaluation (the held-out split of a training run).
+DEFAULT_SPLITS = {name: "test" if name in SCENEFLOW_FORMAT else "train" if name == "middlebury" else "val"
+                  for name in EVAL_DATASETS}
+
+
+def canonical_dataset(name: str) -> str:
+    """``"KITTI_2015"`` -> ``"kitti2015"``; raises ``ValueError`` for a name outside :data:`EVAL_DATASETS`."""
+    keys = {k.replace("-", ""): k for k in EVAL_DATASETS}
+    key = keys.get(str(name).lower().replace("_", "").replace("-", ""))
+    if key is None:
+        raise ValueError(f"unknown evaluation dataset {name!r}; expected one of {EVAL_DATASETS}")
+    return key
+
+
+def evaluation_max_disp(name: str | None, model_max_disp: float, max_disp: float | None = None) -> float | None:
+    """The upper bound of the masks (the masking rule): ``max_disp`` if given, else the model's range for
+    the SceneFlow-format sets and none for the others."""
+    if max_disp is not None:
+        return max_disp
+    try:
+        return model_max_disp if name is not None and canonical_dataset(name) in SCENEFLOW_FORMAT else None
+    except ValueError:  # a dataset of the caller's own, not of the table: no upper bound
+        return None
+
+
+def dataset_root(name: str, root: Any) -> Any:
+    """The root argument of the loaders: ``kitti-mix`` also takes ``"ROOT2012,ROOT2015"``."""
+    if canonical_dataset(name) == "kitti-mix" and isinstance(root, (str, os.PathLike)) and "," in str(root):
+        return tuple(p.strip() for p in str(root).split(","))
+    return root
 
 
 def load_eval_dataset(name: str, root: str | os.PathLike, split: str | None = None, max_disp: float | None = None, **kwargs: Any):
@@ -54,24 +95,21 @@ def load_eval_dataset(name: str, root: str | os.PathLike, split: str | None = No
 
     Args:
         name: one of :data:`EVAL_DATASETS`.
-        root: the dataset root (the layouts of :mod:`sg_stereo.data.loaders`).
-        split: SceneFlow ``"test"``/``"train"``; KITTI ``"val"``/``"train"``/``"trainval"``/``"test"``;
+        root: the dataset root (the layouts of :mod:`sg_stereo.data.loaders`; ``kitti-mix``: a folder
+            holding both KITTI sets or ``"ROOT2012,ROOT2015"``).
+        split: SceneFlow/synthetic ``"test"``/``"train"``; KITTI ``"val"``/``"train"``/``"trainval"``/``"test"``;
             Middlebury ``"train"``/``"test"`` (default: :data:`DEFAULT_SPLITS`).
-        max_disp: SceneFlow: ``valid`` requires ``gt < max_disp`` (default 192); ignored otherwise
+        max_disp: SceneFlow-format sets: ``valid`` requires ``gt < max_disp`` (default 192); ignored otherwise
             (pass ``max_disp`` to :func:`evaluate` to restrict every dataset).
         **kwargs: loader options (``pass_``, ``list_file``, ``resolution``, ``val_ids``, ...).
     """
     from .data import build_dataset
 
-    key = name.lower().replace("_", "").replace("-", "")
-    if key not in EVAL_DATASETS:
-        raise ValueError(f"unknown evaluation dataset {name!r}; expected one of {EVAL_DATASETS}")
+    key = canonical_dataset(name)
     split = DEFAULT_SPLITS[key] if split is None else split
-    if key == "kitti2015":
-        kwargs.setdefault("mask", "occ")
-    if key == "kitti2012":
-        kwargs.setdefault("mask", "occ")
-    return build_dataset(key, root, split, max_disp=192 if max_disp is None else max_disp, **kwargs)
+    if key.startswith("kitti"):
+        kwargs.setdefault("mask", "occ")  # ``all`` = disp_occ; ``noc`` comes from disp_noc as valid_noc
+    return build_dataset(key, dataset_root(key, root), split, max_disp=192 if max_disp is None else max_disp, **kwargs)
 
 
 def _to_numpy(x: Any) -> np.ndarray:
@@ -129,8 +167,9 @@ def evaluate(
         dataset: indexable samples with ``name``, ``left``, ``right`` (uint8 ``[3, H, W]`` tensors or
             anything :func:`~sg_stereo.inference.load_image` accepts) and optionally ``disparity``,
             ``valid``, ``valid_noc``, ``obj_map`` (the layout of :mod:`sg_stereo.data.loaders`).
-        dataset_name: recorded in the result. For ``"sceneflow"`` the masks also require
-            ``gt < max_disp`` with ``max_disp`` defaulting to ``model.config.max_disp``.
+        dataset_name: recorded in the result. For the SceneFlow-format sets (``"sceneflow"``,
+            ``"synthetic"``) the masks also require ``gt < max_disp`` with ``max_disp`` defaulting to
+            ``model.config.max_disp`` (:func:`evaluation_max_disp`).
         max_disp: if set, every mask also requires ``gt < max_disp``.
         max_images: only the first ``max_images`` samples.
         batch_size: consecutive samples of one size predicted together.
@@ -146,8 +185,7 @@ def evaluate(
     predictor = model if isinstance(model, StereoPredictor) else StereoPredictor(
         model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode
     )
-    if dataset_name is not None and dataset_name.lower() == "sceneflow" and max_disp is None:
-        max_disp = predictor.config.max_disp
+    max_disp = evaluation_max_disp(dataset_name, predictor.config.max_disp, max_disp)
     n = len(dataset)
     if max_images is not None:
         if max_images < 1:

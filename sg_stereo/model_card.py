@@ -1,7 +1,7 @@
 """Model cards for sg_stereo models: ``huggingface_hub.ModelCard`` rendered from a Jinja template.
 
-The template is ``model_cards/sg_stereo_template.md`` at the repository root (a minimal built-in
-template is used when the package is installed without it). The card's YAML header carries the
+The template is ``model_cards/sg_stereo_template.md`` at the repository root, installed with the package
+(:func:`template_text`). The card's YAML header carries the
 metrics as a ``model-index`` (``ModelCardData.eval_results``), so the Hub shows them and
 ``ModelCard.load(path).data.eval_results`` reads them back.
 
@@ -18,48 +18,42 @@ from typing import Any, Mapping, Optional
 
 from huggingface_hub import EvalResult, ModelCard, ModelCardData
 
+from .backbones import get_backbone_class
 from .configuration_sg import SGConfig
 
-TEMPLATE_PATH = Path(__file__).resolve().parents[1] / "model_cards" / "sg_stereo_template.md"
+#: The card template: ``model_cards/sg_stereo_template.md`` in the repository, installed as the package
+#: data ``sg_stereo.model_cards`` (see ``pyproject.toml``), so a wheel writes the same card as a checkout.
+TEMPLATE_NAME = "sg_stereo_template.md"
 
-BACKBONE_TITLES = {
-    "psmnet": "PSMNet (stacked hourglass)",
-    "gwcnet-g": "GwcNet-g",
-    "msnet2d": "MobileStereoNet-2D",
-    "msnet3d": "MobileStereoNet-3D",
-    "igev": "IGEV-Stereo",
-}
 
-#: dataset key -> (model-index dataset type, pretty name)
+def template_text() -> str:
+    """The shipped card template (``importlib.resources``)."""
+    from importlib import resources
+
+    try:
+        return resources.files("sg_stereo.model_cards").joinpath(TEMPLATE_NAME).read_text(encoding="utf-8")
+    except (ModuleNotFoundError, FileNotFoundError) as exc:
+        raise FileNotFoundError(
+            f"the model-card template {TEMPLATE_NAME} is not installed with sg_stereo (package data "
+            "sg_stereo.model_cards); reinstall the package"
+        ) from exc
+
+
+#: The package's one table of datasets: dataset key -> (model-index dataset type, pretty name). The
+#: evaluation (:data:`sg_stereo.evaluation.EVAL_DATASETS`) and training (``TrainingConfig.dataset``)
+#: names are its keys.
 DATASETS = {
     "synthetic": ("synthetic-sceneflow", "synthetic SceneFlow-format scenes (sg_stereo.data.synthetic)"),
     "sceneflow": ("sceneflow", "SceneFlow (FlyingThings3D, Monkaa, Driving)"),
     "kitti2012": ("kitti-2012", "KITTI 2012 stereo"),
     "kitti2015": ("kitti-2015", "KITTI 2015 stereo"),
     "kitti-mix": ("kitti-2012-2015", "KITTI 2012 + 2015 stereo"),
+    "middlebury": ("middlebury-2014", "Middlebury 2014 stereo (MiddEval3)"),
 }
 
 #: metric key -> (model-index metric type, label)
-METRICS = {
-    "epe": ("epe", "EPE (px)"),
-    "d1": ("d1", "D1 (%)"),
-    "bad1": ("bad-1", "bad-1 (%)"),
-    "bad2": ("bad-2", "bad-2 (%)"),
-    "bad3": ("bad-3", "bad-3 (%)"),
-}
-
-_FALLBACK_TEMPLATE = """---
-{{ card_data }}
----
-
-# {{ model_name }}
-
-{{ backbone_title }} for stereo matching (`sg_stereo`), loss `{{ sg.loss }}`, d_ext {{ sg.d_ext }},
-sigma {{ sg.sigma }}, lambda {{ sg.sg_lambda }}, `{{ sg.interpolation }}` upsampling.
-
-{% if metrics %}{{ metrics_table }}{% endif %}
-"""
-
+METRICS = {"epe": ("epe", "EPE (px)"), "d1": ("d1", "D1 (%)"),
+           **{f"bad{k}": (f"bad-{k}", f"bad-{k} (%)") for k in (1, 2, 3)}}
 
 def _metrics_table(metrics: Mapping[str, float], initial: Optional[Mapping[str, float]]) -> str:
     head = "| metric | this model |" + (" before training |" if initial else "")
@@ -147,9 +141,8 @@ def render_model_card(
         "head_weights": list(config.head_weights), "num_bins": config.num_bins,
         "input_multiple": config.input_multiple, "normalization": config.normalization,
     }
-    path = Path(template_path) if template_path else TEMPLATE_PATH
     template_kwargs = dict(
-        model_name=model_name, repo_id=repo_id or model_name, backbone_title=BACKBONE_TITLES.get(config.backbone, config.backbone),
+        model_name=model_name, repo_id=repo_id or model_name, backbone_title=get_backbone_class(config.backbone).title,
         sg=sg, training=dict(training) if training else None, dataset_pretty=ds_pretty, eval_split=eval_split,
         metrics=dict(metrics) if metrics else None, initial_metrics=dict(initial_metrics) if initial_metrics else None,
         metrics_images=int(metrics.get("images", 0)) if metrics else 0,
@@ -158,37 +151,47 @@ def render_model_card(
         inference_parameters=f"{inference_parameters:,}" if inference_parameters else None,
         summary=summary, training_yaml=training_yaml,
     )
-    if path.is_file():
-        return ModelCard.from_template(card_data, template_path=str(path), **template_kwargs)
-    return ModelCard.from_template(card_data, template_str=_FALLBACK_TEMPLATE, **template_kwargs)
+    template = Path(template_path).read_text(encoding="utf-8") if template_path else template_text()
+    return ModelCard.from_template(card_data, template_str=template, **template_kwargs)
 
 
-def card_for_training_run(model, cfg, state, metrics: Optional[Mapping[str, float]], eval_split: Optional[str],
+def card_for_training_run(model, training: Mapping[str, Any], metrics: Optional[Mapping[str, float]],
+                          eval_split: Optional[str], *, step: int, initial_metrics: Optional[Mapping[str, float]] = None,
                           extra: Optional[Mapping[str, Any]] = None) -> ModelCard:
-    """The card :mod:`sg_stereo.training` writes: model, SG settings, data, protocol and metrics."""
+    """The card :mod:`sg_stereo.training` writes: model, SG settings, data, protocol and metrics.
+
+    Args:
+        model: the trained model.
+        training: the run's settings as a plain dict (``TrainingConfig.to_dict()``; a ``train_split`` of
+            None is the ``train`` split).
+        metrics, eval_split: the held-out metrics and their split.
+        step: optimiser steps done.
+        initial_metrics: the metrics before training.
+        extra: ``epochs_done``, ``num_processes``, ``train_seconds``.
+    """
     import yaml
 
     from .modeling_sg import count_parameters
-    from .training import DEFAULT_TRAIN_SPLIT
 
     extra = dict(extra or {})
-    training = cfg.to_dict()
-    training.update(
-        steps=state.step,
+    settings = dict(training)
+    table = dict(settings)
+    table.update(
+        steps=step,
         epochs_done=extra.get("epochs_done"),
         num_processes=extra.get("num_processes", 1),
         train_seconds=extra.get("train_seconds"),
-        train_split=cfg.train_split or DEFAULT_TRAIN_SPLIT.get(cfg.dataset, "train"),
+        train_split=training.get("train_split") or "train",
     )
-    name = cfg.model_name or Path(cfg.output_dir).resolve().name
+    output_dir = str(training.get("output_dir") or model.config.backbone)
+    name = training.get("model_name") or Path(output_dir).resolve().name
     summary = None
-    init = state.initial_metrics
-    if metrics and init and "epe" in metrics and "epe" in init:
-        summary = (f"Held-out EPE {metrics['epe']:.3f} px after {state.step} steps, "
-                   f"from {init['epe']:.3f} px before training.")
+    if metrics and initial_metrics and "epe" in metrics and "epe" in initial_metrics:
+        summary = (f"Held-out EPE {metrics['epe']:.3f} px after {step} steps, "
+                   f"from {initial_metrics['epe']:.3f} px before training.")
     return render_model_card(
-        model.config, model_name=name, repo_id=cfg.push_to_hub or str(cfg.output_dir), training=training, metrics=metrics,
-        initial_metrics=init, dataset=cfg.dataset, eval_split=eval_split,
+        model.config, model_name=name, repo_id=training.get("push_to_hub") or output_dir, training=table,
+        metrics=metrics, initial_metrics=initial_metrics, dataset=training.get("dataset"), eval_split=eval_split,
         num_parameters=count_parameters(model), inference_parameters=count_parameters(model, inference_only=True),
-        summary=summary, training_yaml=yaml.safe_dump(cfg.to_dict(), sort_keys=False),
+        summary=summary, training_yaml=yaml.safe_dump(settings, sort_keys=False),
     )

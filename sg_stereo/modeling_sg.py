@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,16 +40,6 @@ class StereoOutput(ModelOutput):
     bin_values: torch.Tensor | None = None
 
 
-def sequence_weights(n: int, gamma: float) -> list[float]:
-    """IGEV's sequence-loss weights ``(gamma ** (15 / (n - 1))) ** (n - 1 - i)``; ``[1.0]`` for ``n = 1``."""
-    if n < 1:
-        raise ValueError(f"need at least one iterate, got {n}")
-    if n == 1:
-        return [1.0]
-    adjusted = gamma ** (15.0 / (n - 1))
-    return [adjusted ** (n - 1 - i) for i in range(n)]
-
-
 class SGPreTrainedModel(PreTrainedModel):
     """Weight initialisation and loading rules shared by the sg_stereo models."""
 
@@ -59,29 +50,37 @@ class SGPreTrainedModel(PreTrainedModel):
     supports_gradient_checkpointing = False
 
     def _init_weights(self, module: nn.Module) -> None:
+        """The official initialisation of one module: the network's own ``init_weights`` where it has one
+        (IGEV), else the PSMNet / GwcNet / MSNet rule (``docs/architectures.md`` §1.6)."""
+        from .backbones.layers import official_init
+
         backbone = getattr(self, "backbone", None)
-        if backbone is not None and hasattr(backbone, "init_weights"):
-            backbone.init_weights(module)
+        getattr(backbone, "init_weights", official_init)(module)
+
+    @staticmethod
+    def _weights_file(path) -> str | None:
+        weights = os.path.join(os.fspath(path), "model.safetensors") if os.path.isdir(os.fspath(path)) else None
+        return weights if weights is not None and os.path.isfile(weights) else None
 
     @classmethod
-    def _check_weight_shapes(cls, path, kwargs: dict) -> None:
-        """Compare a local ``model.safetensors`` with the network the effective config builds (on the meta
-        device, so nothing is allocated) and refuse a mismatch before transformers reports it table-wise."""
-        import os
-
-        weights = os.path.join(os.fspath(path), "model.safetensors") if os.path.isdir(os.fspath(path)) else None
-        if weights is None or not os.path.isfile(weights):
+    def _check_weight_shapes(cls, path, config: SGConfig) -> None:
+        """Compare a local ``model.safetensors`` with the network ``config`` builds (on the meta device,
+        so nothing is allocated) and refuse a mismatch -- or a file that is not a readable safetensors
+        file -- with one clear message before transformers reports it table-wise."""
+        weights = cls._weights_file(path)
+        if weights is None:
             return
-        from safetensors import safe_open
+        from safetensors import SafetensorError, safe_open
 
-        config = kwargs.get("config")
-        if not isinstance(config, SGConfig):
-            fields = {k: v for k, v in kwargs.items() if k in SGConfig().to_dict() and k != "config"}
-            config = SGConfig.from_pretrained(path, **fields)
         with torch.device("meta"):
             expected = {k: tuple(v.shape) for k, v in SGStereoModel(config).state_dict().items()}
-        with safe_open(weights, framework="pt") as f:
-            saved = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+        try:
+            with safe_open(weights, framework="pt") as f:
+                saved = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
+        except (SafetensorError, OSError) as exc:
+            raise ValueError(f"{weights} is not a readable safetensors file (truncated or corrupt?): {exc}") from exc
+        if os.path.getsize(weights) < _safetensors_payload_end(weights):
+            raise ValueError(f"{weights} is truncated: its header describes more data than the file holds")
         wrong = [f"{k} {saved[k]} vs {expected[k]}" for k in expected if k in saved and saved[k] != expected[k]]
         if wrong:
             raise ValueError(
@@ -91,27 +90,45 @@ class SGPreTrainedModel(PreTrainedModel):
             )
 
     @classmethod
-    def from_pretrained(cls, pretrained_model_name_or_path, *args: Any, **kwargs: Any):
-        """Load a ``save_pretrained`` directory, strictly.
-
-        Unlike plain transformers (which only warns), a checkpoint whose weights do not match the model
-        built from ``config`` -- another backbone, another bin count -- is refused with a ``ValueError``
-        naming the offending keys.
-        """
-        want_info = kwargs.pop("output_loading_info", False)
+    def _effective_config(cls, path, kwargs: dict) -> SGConfig:
+        """The config ``from_pretrained`` will build: ``kwargs["config"]`` or the saved one with overrides."""
         config = kwargs.get("config")
         if isinstance(config, SGConfig):
+            return config
+        if not os.path.isdir(os.fspath(path)) and not _looks_like_repo_id(path):
+            raise ValueError(f"model directory {os.fspath(path)} does not exist")
+        fields = {k: v for k, v in kwargs.items() if k in SGConfig().to_dict() and k != "config"}
+        return SGConfig.from_pretrained(path, **fields)
+
+    @classmethod
+    def from_pretrained(cls, pretrained_model_name_or_path, *args: Any, **kwargs: Any):
+        """Load a ``save_pretrained`` directory, strictly, as the model class of its backbone.
+
+        ``SGStereoModel.from_pretrained`` (and ``AutoModel``) give the registered class of the saved
+        ``config.backbone``; a backbone class refuses a directory of another backbone. Unlike plain
+        transformers (which only warns), a checkpoint whose weights do not match the model built from
+        ``config`` -- another backbone, another bin count -- is refused with a ``ValueError`` naming the
+        offending keys, and so is a truncated or corrupt weights file.
+        """
+        path = pretrained_model_name_or_path
+        config = cls._effective_config(path, kwargs)
+        saved = None
+        if isinstance(kwargs.get("config"), SGConfig):
             try:
-                saved = SGConfig.from_pretrained(pretrained_model_name_or_path)
+                saved = SGConfig.from_pretrained(path)
             except (OSError, ValueError):
                 saved = None
-            if saved is not None and saved.backbone != config.backbone:
-                raise ValueError(
-                    f"checkpoint {pretrained_model_name_or_path} holds a {saved.backbone!r} model; "
-                    f"it cannot be loaded with a {config.backbone!r} config"
-                )
-        cls._check_weight_shapes(pretrained_model_name_or_path, kwargs)
-        model, info = super().from_pretrained(pretrained_model_name_or_path, *args, output_loading_info=True, **kwargs)
+        wanted = cls.backbone_name or config.backbone
+        for other in (saved.backbone if saved is not None else None, config.backbone):
+            if other is not None and other != wanted:
+                raise ValueError(f"checkpoint {path} holds a {other!r} model; it cannot be loaded as {wanted!r}")
+        target = get_backbone_class(config.backbone)
+        if cls is not target:
+            return target.from_pretrained(path, *args, **kwargs)
+
+        want_info = kwargs.pop("output_loading_info", False)
+        cls._check_weight_shapes(path, config)
+        model, info = super().from_pretrained(path, *args, output_loading_info=True, **kwargs)
         problems = []
         for field in ("missing_keys", "unexpected_keys", "mismatched_keys"):
             keys = list(info.get(field) or [])
@@ -120,14 +137,37 @@ class SGPreTrainedModel(PreTrainedModel):
                 problems.append(f"{len(keys)} {field.replace('_', ' ')} ({shown})")
         if problems:
             raise ValueError(
-                f"checkpoint {pretrained_model_name_or_path} does not match a {model.config.backbone!r} model "
+                f"checkpoint {path} does not match a {model.config.backbone!r} model "
                 f"with {model.config.num_bins} bins: " + "; ".join(problems)
             )
         return (model, info) if want_info else model
 
 
+def _looks_like_repo_id(path) -> bool:
+    """``"user/name"`` (a Hub repo id) rather than a local path: one slash, and ``user`` is no local folder."""
+    text = os.fspath(path)
+    return text.count("/") == 1 and not text.startswith((".", "/", "~")) and not os.path.isdir(text.split("/")[0])
+
+
+def _safetensors_payload_end(path: str) -> int:
+    """The file size a safetensors file's header promises: 8 + header length + end of the last tensor."""
+    import json
+    import struct
+
+    with open(path, "rb") as f:
+        (length,) = struct.unpack("<Q", f.read(8))
+        header = json.loads(f.read(length))
+    ends = [v["data_offsets"][1] for k, v in header.items() if k != "__metadata__"]
+    return 8 + length + max(ends, default=0)
+
+
 class SGStereoModel(SGPreTrainedModel):
-    """A stereo network (``config.backbone``) ending in a cost volume over disparity bins.
+    """A stereo network ending in a cost volume over disparity bins: the common base of every backbone.
+
+    ``SGStereoModel(config)`` builds the registered model class of ``config.backbone`` (e.g.
+    :class:`~sg_stereo.backbones.gwcnet.GwcNetGModel`), so ``isinstance(model, SGStereoModel)`` holds
+    for all of them. Each subclass declares its backbone's facts as class attributes (see
+    :mod:`sg_stereo.backbones`) and its network as ``network_class``, built as ``self.backbone``.
 
     ``forward(left, right, disparity=None, valid=None)``: ``left``/``right`` ``[B, 3, H, W]`` float
     images normalised as the backbone expects (``config.normalization``), H and W multiples of
@@ -135,14 +175,35 @@ class SGStereoModel(SGPreTrainedModel):
     computed over every training head with ``config.head_weights``.
     """
 
+    # the backbone's facts; every registered subclass sets them
+    backbone_name: str = ""
+    title: str = ""
+    official_head_weights: tuple[float, ...] = ()
+    input_multiple: int = 16
+    bin_multiple: int = 1
+    normalization: str = "imagenet"
+    min_input_size: int = 0
+    training_only_modules: tuple[str, ...] = ()
+    network_class: type[nn.Module] | None = None
+
+    def __new__(cls, config: SGConfig | None = None, *args: Any, **kwargs: Any):
+        if cls is SGStereoModel and isinstance(config, SGConfig):
+            config.validate()
+            cls = get_backbone_class(config.backbone)
+        return super().__new__(cls)
+
     def __init__(self, config: SGConfig) -> None:
         config.validate()
+        if config.backbone != self.backbone_name:
+            raise ValueError(f"{type(self).__name__} is the {self.backbone_name!r} model; config.backbone is {config.backbone!r}")
         super().__init__(config)
-        self.backbone = get_backbone_class(config.backbone)(config)
+        self.backbone = self.network_class(config)
         self.post_init()
 
     # ------------------------------------------------------------------------------------ checks
     def _check_inputs(self, left: torch.Tensor, right: torch.Tensor) -> None:
+        """Shapes and types only: values are not inspected here (that would sync the device every step);
+        the predictor and the data loaders refuse NaN/inf images."""
         for name, t in (("left", left), ("right", right)):
             if not isinstance(t, torch.Tensor):
                 raise TypeError(f"{name} must be a torch.Tensor [B, 3, H, W], got {type(t).__name__}")
@@ -153,17 +214,14 @@ class SGStereoModel(SGPreTrainedModel):
         if left.shape != right.shape:
             raise ValueError(f"left and right images must have the same shape, got {tuple(left.shape)} and {tuple(right.shape)}")
         h, w = left.shape[-2:]
-        m = self.config.input_multiple
+        m = self.input_multiple
         if h % m or w % m:
             raise ValueError(
                 f"{self.config.backbone} needs H and W divisible by {m}, got {h}x{w} "
                 f"(pad the images, e.g. with sg_stereo.StereoPredictor, which pads and unpads)"
             )
-        min_size = getattr(self.backbone, "min_input_size", 0)
-        if h < min_size or w < min_size:
-            raise ValueError(f"{self.config.backbone} needs H and W >= {min_size}, got {h}x{w}")
-        if not (torch.isfinite(left).all() and torch.isfinite(right).all()):
-            raise ValueError("left/right images contain NaN or inf values")
+        if h < self.min_input_size or w < self.min_input_size:
+            raise ValueError(f"{self.config.backbone} needs H and W >= {self.min_input_size}, got {h}x{w}")
 
     # ----------------------------------------------------------------------------------- forward
     def forward(
@@ -178,44 +236,32 @@ class SGStereoModel(SGPreTrainedModel):
         """Run the network. See the class docstring for the inputs; returns a :class:`StereoOutput`."""
         self._check_inputs(left, right)
         cfg = self.config
-        size = tuple(left.shape[-2:])
         out: BackboneOutput = self.backbone(left, right)
         need_log = disparity is not None and cfg.loss in ("ce", "laplacian_ce")
-        heads = [regress(logits, size, cfg.interpolation, cfg.d_ext, need_log) for logits in out.logits]
-
-        head_disparities = [h.disparity for h in heads]
-        if out.init_disparity is not None:
-            head_disparities[-1] = out.init_disparity
-        if out.iterates is not None:
-            head_disparities = list(out.iterates) if not self.training else head_disparities + list(out.iterates)
-        final = head_disparities[-1]
+        heads = [regress(logits, tuple(left.shape[-2:]), cfg.interpolation, cfg.d_ext, need_log) for logits in out.logits]
+        own = list(out.own_disparities or [None] * len(heads))
+        refinements, refinement_weights = list(out.refinements or ()), list(out.refinement_weights or ())
+        disparities = [d if d is not None else h.disparity for h, d in zip(heads, own)] + refinements
+        final = disparities[-1]
 
         loss = None
         if disparity is not None:
-            if disparity.dim() == 4 and disparity.shape[1] == 1:
-                disparity = disparity[:, 0]
-            if valid is not None and valid.dim() == 4 and valid.shape[1] == 1:
-                valid = valid[:, 0]
+            disparity = disparity[:, 0] if disparity.dim() == 4 and disparity.shape[1] == 1 else disparity
+            valid = valid[:, 0] if valid is not None and valid.dim() == 4 and valid.shape[1] == 1 else valid
             if disparity.shape != final.shape:
                 raise ValueError(f"ground-truth disparity must be [B, H, W] = {tuple(final.shape)}, got {tuple(disparity.shape)}")
             mask = valid_mask(cfg, disparity.to(final.dtype), valid)
             weights = cfg.head_weights if self.training else [1.0] * len(heads)
             if len(weights) != len(heads):
                 raise ValueError(f"config.head_weights has {len(weights)} entries for {len(heads)} heads")
-            loss = final.new_zeros(())
-            for k, (w, head) in enumerate(zip(weights, heads)):
-                own = out.init_disparity if (out.init_disparity is not None and k == len(heads) - 1) else None
-                loss = loss + w * head_loss(cfg, head, disparity, mask, own)
-            if out.iterates is not None:
-                iterates = list(out.iterates)
-                for w, d in zip(sequence_weights(len(iterates), cfg.igev_gamma), iterates):
-                    loss = loss + w * l1_loss(d, disparity, mask)
+            loss = sum(w * head_loss(cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
+            loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
 
         return StereoOutput(
             loss=loss,
             disparity=final,
             probability=heads[-1].probability,
-            head_disparities=tuple(head_disparities),
+            head_disparities=tuple(disparities) if self.training else (final,),
             head_probabilities=tuple(h.probability for h in heads),
             bin_values=heads[-1].bin_values,
         )
@@ -227,16 +273,15 @@ class SGStereoModel(SGPreTrainedModel):
 
 
 def count_parameters(model: nn.Module, inference_only: bool = False) -> int:
-    """Number of (distinct) parameters of an :class:`SGStereoModel` or a backbone.
+    """Number of (distinct) parameters of an :class:`SGStereoModel`.
 
-    With ``inference_only`` the backbone's ``training_only_modules`` (GwcNet-g and MSNet ``classif0..2``,
+    With ``inference_only`` the model's ``training_only_modules`` (GwcNet-g and MSNet ``classif0..2``,
     IGEV ``spx*``) are excluded, which is how the papers count.
     """
-    backbone = model.backbone if isinstance(model, SGStereoModel) else model
     skip: set[int] = set()
     if inference_only:
-        for name in getattr(backbone, "training_only_modules", ()):
-            skip.update(id(p) for p in backbone.get_submodule(name).parameters())
+        for name in model.training_only_modules:
+            skip.update(id(p) for p in model.backbone.get_submodule(name).parameters())
     seen: set[int] = set()
     total = 0
     for p in model.parameters():

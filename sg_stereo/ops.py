@@ -1,6 +1,6 @@
 """Shared stereo operations: the bin mapping, cost volumes, regression and uncertainty.
 
-The one convention (``DESIGN.md`` §1): a cost volume has ``N = D / 4`` quarter-resolution bins; bin
+The one convention (``docs/bins.md``): a cost volume has ``N = D / 4`` quarter-resolution bins; bin
 ``i`` is the shift ``s = shift0 + i`` with ``shift0 = -d_ext / 4``: left column ``x`` meets right column
 ``x - s`` (for negative ``s`` that is ``x + |s|``). Columns with no partner are zero in every channel,
 exactly as the official volumes zero ``x < i``. Bin ``i`` stands for the disparity ``4 * i - d_ext``
@@ -54,54 +54,6 @@ def bin_to_disparity(index: torch.Tensor, d_ext: int, interpolation: str) -> tor
     if interpolation == "trilinear":
         return index - d_ext
     raise ValueError(f"interpolation must be 'bilinear' or 'trilinear', got {interpolation!r}")
-
-
-# --------------------------------------------------------------------------------------------------
-# Image normalisation
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-NORMALIZATION_MODES = ("imagenet", "0-255")
-
-
-def _imagenet_stats(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    shape = (3, 1, 1) if x.dim() == 3 else (1, 3, 1, 1)
-    mean = torch.tensor(IMAGENET_MEAN, dtype=x.dtype, device=x.device).view(shape) * 255.0
-    std = torch.tensor(IMAGENET_STD, dtype=x.dtype, device=x.device).view(shape) * 255.0
-    return mean, std
-
-
-def normalize(images: torch.Tensor, mode: str = "imagenet") -> torch.Tensor:
-    """Normalise images with values 0..255 for a backbone (``SGConfig.normalization``).
-
-    Args:
-        images: ``[3, H, W]`` or ``[B, 3, H, W]``, uint8 or float, values 0..255.
-        mode: ``"imagenet"``: ``(x / 255 - mean) / std`` with the ImageNet mean/std (PSMNet, GwcNet,
-            MobileStereoNet); ``"0-255"``: the values unchanged (IGEV-Stereo normalises itself).
-
-    Returns:
-        A float tensor of the same shape (float32 for integer input, else the input's dtype), never a view.
-    """
-    if mode not in NORMALIZATION_MODES:
-        raise ValueError(f"normalize: mode must be one of {NORMALIZATION_MODES}, got {mode!r}")
-    if images.dim() not in (3, 4) or images.shape[-3] != 3:
-        raise ValueError(f"normalize: expected [3, H, W] or [B, 3, H, W], got {tuple(images.shape)}")
-    x = images if images.is_floating_point() else images.float()
-    if mode == "0-255":
-        return x.clone() if x is images else x
-    mean, std = _imagenet_stats(x)
-    return (x - mean) / std
-
-
-def denormalize(images: torch.Tensor, mode: str = "imagenet") -> torch.Tensor:
-    """Inverse of :func:`normalize`: images with values 0..255 (not clipped)."""
-    if mode not in NORMALIZATION_MODES:
-        raise ValueError(f"denormalize: mode must be one of {NORMALIZATION_MODES}, got {mode!r}")
-    x = images if images.is_floating_point() else images.float()
-    if mode == "0-255":
-        return x
-    mean, std = _imagenet_stats(x)
-    return x * std + mean
 
 
 # --------------------------------------------------------------------------------------------------

@@ -19,6 +19,11 @@ Call forms (the base ``Pipeline.__call__`` takes one input and drops extra posit
 ``value_range``, ``colormap``, ``color_range``. ``padding_mode`` is a construction argument
 (``pipeline("stereo-matching", model=..., padding_mode="zeros")``). Every call form returns exactly
 what :func:`sg_stereo.predict` returns for the same pair, as ``PredictionResult.to_dict()``.
+
+The hooks: ``preprocess`` loads the pair and prepares it with the predictor's
+:class:`~sg_stereo.image_processing.StereoImageProcessor` (normalised, padded, plus the padding);
+``_forward`` runs the network and crops the padding; ``postprocess`` makes the colour map and depth
+with the options checked once in ``_sanitize_parameters``.
 """
 
 from __future__ import annotations
@@ -29,7 +34,9 @@ from typing import Any
 from transformers import Pipeline
 from transformers.pipelines import PIPELINE_REGISTRY
 
-from .inference import StereoPredictor, _is_batch
+from .inference.images import check_value_range, is_batch, load_pair
+from .inference.predictor import StereoPredictor
+from .inference.visualize import OutputOptions, make_prediction_result
 from .modeling_sg import SGStereoModel
 
 __all__ = ["StereoMatchingPipeline", "TASK"]
@@ -52,6 +59,16 @@ def _pair(item: Any, where: str) -> tuple[Any, Any]:
     )
 
 
+def _split_options(kwargs: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The given (not ``None``) ``(preprocess, postprocess)`` options; unknown names raise."""
+    unknown = set(kwargs) - set(_PREPROCESS_OPTIONS) - set(_POSTPROCESS_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown stereo-matching option(s) {sorted(unknown)}; expected {list(_PREPROCESS_OPTIONS + _POSTPROCESS_OPTIONS)}")
+    pre = {k: kwargs[k] for k in _PREPROCESS_OPTIONS if kwargs.get(k) is not None}
+    post = {k: kwargs[k] for k in _POSTPROCESS_OPTIONS if kwargs.get(k) is not None}
+    return pre, post
+
+
 class StereoMatchingPipeline(Pipeline):
     """Disparity estimation from a rectified stereo pair with an :class:`~sg_stereo.SGStereoModel`."""
 
@@ -70,27 +87,28 @@ class StereoMatchingPipeline(Pipeline):
 
     # ------------------------------------------------------------------------ Pipeline hooks
     def _sanitize_parameters(self, **kwargs: Any):
-        unknown = set(kwargs) - set(_PREPROCESS_OPTIONS) - set(_POSTPROCESS_OPTIONS)
-        if unknown:
-            raise TypeError(f"unknown stereo-matching option(s) {sorted(unknown)}; expected {list(_PREPROCESS_OPTIONS + _POSTPROCESS_OPTIONS)}")
-        pre = {k: kwargs[k] for k in _PREPROCESS_OPTIONS if kwargs.get(k) is not None}
-        post = {k: kwargs[k] for k in _POSTPROCESS_OPTIONS if kwargs.get(k) is not None}
-        return pre, {}, post
+        """Every option is checked here, once per call (the hooks below take the checked values)."""
+        pre, post = _split_options(kwargs)
+        if "value_range" in pre:
+            check_value_range(pre["value_range"])
+        return pre, {}, {"options": OutputOptions.create(**post)}
 
     def preprocess(self, inputs: Any, value_range: str = "auto") -> dict[str, Any]:
         left, right = _pair(inputs, "stereo-matching")
-        if _is_batch(left) or _is_batch(right):
+        if is_batch(left) or is_batch(right):
             raise ValueError("stereo-matching: for several pairs call pipe([left, ...], [right, ...])")
-        lt, rt = self.predictor.prepare_pair(left, right, value_range=value_range)
-        return {"left": lt[None], "right": rt[None]}
+        lt, rt = load_pair(left, right, value_range=value_range, checked=True)
+        processor = self.predictor.processor
+        lx, rx, padding = processor.preprocess(lt[None], rt[None], device=self.predictor.device, dtype=self.predictor.dtype)
+        return {"left": lx, "right": rx, "padding": tuple(padding)}
 
     def _forward(self, model_inputs: dict[str, Any]) -> dict[str, Any]:
-        disparity, uncertainty = self.predictor.infer(model_inputs["left"], model_inputs["right"])
+        disparity, uncertainty = self.predictor.forward(model_inputs["left"], model_inputs["right"], model_inputs["padding"])
         return {"disparity": disparity, "uncertainty": uncertainty}
 
-    def postprocess(self, model_outputs: dict[str, Any], **options: Any) -> dict[str, Any]:
-        result = self.predictor.make_result(model_outputs["disparity"][0], model_outputs["uncertainty"][0], **options)
-        return result.to_dict()
+    def postprocess(self, model_outputs: dict[str, Any], options: OutputOptions | None = None) -> dict[str, Any]:
+        options = OutputOptions() if options is None else options
+        return make_prediction_result(model_outputs["disparity"][0], model_outputs["uncertainty"][0], options).to_dict()
 
     # ------------------------------------------------------------------------------ calling
     def __call__(self, left: Any, right: Any = None, **kwargs: Any):
@@ -106,12 +124,12 @@ class StereoMatchingPipeline(Pipeline):
                 pairs = [_pair(x, f"stereo-matching[{i}]") for i, x in enumerate(left)]
                 return self._predict_many([p[0] for p in pairs], [p[1] for p in pairs], batch_size, kwargs)
             _pair(left, "stereo-matching")  # raises: the right image is missing
-        if _is_batch(left) or _is_batch(right):
+        if is_batch(left) or is_batch(right):
             return self._predict_many(left, right, batch_size, kwargs)
         return super().__call__({"left": left, "right": right}, **kwargs)
 
     def _predict_many(self, left: Any, right: Any, batch_size: int | None, options: dict[str, Any]) -> list[dict[str, Any]]:
-        pre, _, post = self._sanitize_parameters(**options)
+        pre, post = _split_options(options)
         results = self.predictor.predict(left, right, batch_size=batch_size or self._batch_size or 1, **pre, **post)
         return [r.to_dict() for r in results]
 

@@ -50,7 +50,6 @@ class PlantedPredictor(StereoPredictor):
     def __init__(self, predictions: dict[int, np.ndarray], max_disp: int = 192) -> None:
         self.predictions = predictions
         self.batch_size = 1
-        self.padding_mode = "replicate"
         self._config = SGConfig(backbone="gwcnet-g", max_disp=max_disp)
 
     @property
@@ -261,3 +260,22 @@ def test_evaluate_script_end_to_end(tmp_path, capsys):
     pos = pred > 0
     assert np.abs(raw[pos] / 256.0 - pred[pos]).max() <= 1 / 256
     assert (raw[~pos] == 0).all()
+
+
+# ----------------------------------------------------------------------- command-line errors
+@pytest.mark.parametrize("missing", ["model", "data"])
+def test_evaluate_script_missing_folder_is_one_error_line(missing, tmp_path):
+    import subprocess
+    import sys
+
+    model_dir = tmp_path / "model"
+    if missing == "data":
+        SGStereoModel(SGConfig(backbone="msnet2d", max_disp=16)).save_pretrained(model_dir)
+    cmd = [sys.executable, str(REPO / "scripts" / "evaluate.py"), "--model", str(model_dir), "--dataset", "kitti2015",
+           "--data-root", str(tmp_path / "no_such_kitti"), "--device", "cpu", "--no-progress"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert str(tmp_path / ("model" if missing == "model" else "no_such_kitti")) in lines[0]

@@ -24,6 +24,7 @@ from torch import nn
 
 from sg_stereo import SGConfig, SGStereoModel
 from sg_stereo.backbones import BackboneOutput
+from sg_stereo.image_processing import StereoImageProcessor
 from sg_stereo.inference import (
     COLORMAPS,
     PredictionResult,
@@ -155,17 +156,16 @@ def test_kitti_size_375x1242(cheap, mode):
     np.testing.assert_allclose(res.uncertainty, std, atol=1e-5, rtol=0)
 
 
-def test_min_input_size_padding(cheap):
+def test_min_input_size_padding(cheap, monkeypatch):
+    # the minimum input size is a property of the config (SGConfig.min_input_size)
+    monkeypatch.setattr(type(cheap.config), "min_input_size", property(lambda self: 40), raising=False)
+    assert StereoImageProcessor.from_model(cheap).min_input_size == 40
     predictor = StereoPredictor(cheap)
-    cheap.backbone.min_input_size = 40
-    try:
-        assert predictor.padded_size(33, 50) == (48, 64)
-        assert predictor.padded_size(20, 20) == (48, 48)
-        res = predictor.predict(*rand_pair(20, 20, 3))
-        assert res.disparity.shape == (20, 20)
-        assert tuple(cheap.backbone.seen[0].shape[-2:]) == (48, 48)
-    finally:
-        cheap.backbone.min_input_size = 0
+    assert predictor.padded_size(33, 50) == (48, 64)
+    assert predictor.padded_size(20, 20) == (48, 48)
+    res = predictor.predict(*rand_pair(20, 20, 3))
+    assert res.disparity.shape == (20, 20)
+    assert tuple(cheap.backbone.seen[0].shape[-2:]) == (48, 48)
 
 
 def test_padding_is_top_right_and_normalised(cheap):
@@ -492,8 +492,8 @@ def test_every_backbone_predicts_through_the_predictor(backbone, extra):
     assert res.colored.shape == (27, 45, 3)
     # the same as the model on the padded, normalised pair, cropped
     m = model.config.input_multiple
-    ph = max(math.ceil(27 / m) * m, getattr(model.backbone, "min_input_size", 0))
-    pw = max(math.ceil(45 / m) * m, getattr(model.backbone, "min_input_size", 0))
+    ph = max(math.ceil(27 / m) * m, model.config.min_input_size)
+    pw = max(math.ceil(45 / m) * m, model.config.min_input_size)
     xs = []
     for img in (left, right):
         x = torch.from_numpy(img).permute(2, 0, 1)[None].float()

@@ -163,7 +163,8 @@ def test_save_and_load_round_trip(name, tmp_path):
     model.save_pretrained(tmp_path)
     for cls in (SGStereoModel, AutoModel):
         loaded = cls.from_pretrained(tmp_path).eval()
-        assert type(loaded) is SGStereoModel
+        assert isinstance(loaded, SGStereoModel)
+        assert type(loaded) is type(model)  # the backbone's own model class
         assert loaded.config.backbone == name
         with torch.no_grad():
             out = loaded(left, right)

@@ -412,3 +412,73 @@ def test_config_errors(tmp_path):
         TrainingConfig(backbone="igev", d_ext=4).validate()
     with pytest.raises(ValueError, match="resume"):
         TrainingConfig(resume=str(tmp_path / "nope")).validate()
+
+
+# ============================================================================================
+# One evaluation path: eval_results.json == scripts/evaluate.py on the saved model
+# ============================================================================================
+def _evaluate_script(model_dir: Path, dataset: str, root: Path, out_json: Path) -> dict:
+    cmd = [sys.executable, str(REPO_ROOT / "scripts" / "evaluate.py"), "--model", str(model_dir), "--dataset", dataset,
+           "--data-root", str(root), "--device", "cpu", "--no-progress", "--output-json", str(out_json)]
+    proc = subprocess.run(cmd, cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return json.loads(out_json.read_text())
+
+
+@pytest.mark.parametrize("dataset", ["synthetic", "kitti2015"])
+def test_eval_results_equal_evaluate_script(dataset, data, tmp_path):
+    """The metrics training writes (eval_results.json, the card) are those of scripts/evaluate.py on the saved
+    model and the same held-out data, to the last bit. KITTI: a model range (16 px) below part of the ground
+    truth (up to 32 px): both score every pixel with ground truth (the masking rule of sg_stereo.evaluation)."""
+    if dataset == "synthetic":
+        root, overrides = data["small"], {}
+    else:
+        root = _fake_kitti(tmp_path / "kitti2015")
+        overrides = {"dataset": "kitti2015", "max_disp": 16, "crop_size": (48, 96), "batch_size": 1}
+    out = tmp_path / "run"
+    result = train(tiny(out, root, max_steps=2, **overrides))
+    written = json.loads((out / "eval_results.json").read_text())
+    script = _evaluate_script(out, dataset, root, tmp_path / "script.json")
+    assert written["metrics"] == script["summary"]["all"] == result["metrics"]
+    assert written["summary"] == script["summary"]  # every mask
+    assert written["eval_split"] == script["split"]
+    if dataset == "kitti2015":
+        from sg_stereo.evaluation import load_eval_dataset
+
+        gt = load_eval_dataset("kitti2015", root, "val")[0]["disparity"]
+        assert (gt >= 16).any()
+        assert script["per_image"][0]["all"]["valid_pixels"] == int((gt > 0).sum())
+
+
+# ============================================================================================
+# The command line fails like a command line: one line "error: ...", exit status 2
+# ============================================================================================
+TRAIN_SCRIPT_ERRORS = {
+    # case: (flags, a word of the message)
+    "backbone": (["--backbone", "nosuch"], "backbone"),
+    "sigma": (["--sigma", "-1"], "sigma"),
+    "no-data-root": (["--dataset", "sceneflow"], "data_root"),
+    "missing-data-root": (["--dataset", "kitti2015", "--data-root", "/nonexistent/kitti", "--max-steps", "1"], "/nonexistent/kitti"),
+}
+
+
+@pytest.mark.parametrize("case", list(TRAIN_SCRIPT_ERRORS))
+def test_train_script_errors(case, tmp_path):
+    flags, word = TRAIN_SCRIPT_ERRORS[case]
+    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *flags, "--output-dir", str(tmp_path / "o"),
+                           "--no-progress-bar"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("error:")]
+    assert len(errors) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert word in errors[0]
+    assert not (tmp_path / "o" / "model.safetensors").exists()
+
+
+def test_detect_anomaly_flag_and_transformers_schedules():
+    assert config_from_args(["--detect-anomaly"]).detect_anomaly is True
+    assert config_from_args([]).detect_anomaly is False
+    # "cosine" without warm-up is transformers' own cosine: the same curve as the formula
+    f = lr_lambda_factory("cosine", 1e-3, 100, 10)
+    assert [f(s) for s in (0, 25, 50, 100)] == pytest.approx([1.0, 0.5 * (1 + math.cos(math.pi / 4)), 0.5, 0.0])

@@ -1,4 +1,4 @@
-"""GwcNet-g (group-wise correlation only), as the official ``GwcNet_G`` (``ARCHITECTURES.md`` §3).
+"""GwcNet-g (group-wise correlation only), as the official ``GwcNet_G`` (``docs/architectures.md`` §3).
 
 Pipeline, with ``N = config.num_bins`` quarter-resolution bins (48 officially):
 
@@ -20,9 +20,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..configuration_sg import SGConfig
-from ..ops import gwc_volume
-from . import BackboneOutput
-from .layers import classifier_head, convbn3d, deconvbn3d, independent_heads, official_init
+from . import register_backbone
+from .layers import IndependentHeadsModel, IndependentHeadsNetwork, classifier_head, convbn3d, deconvbn3d
 from .resnet_features import ResNetTrunk
 
 
@@ -58,14 +57,12 @@ class GwcHourglass(nn.Module):
         return F.relu(self.conv6(conv5) + self.redir1(x))
 
 
-class GwcNetGBackbone(nn.Module):
+class GwcNetGBackbone(IndependentHeadsNetwork):
     """GwcNet-g. ``forward(left, right)`` with ImageNet-normalised ``[B, 3, H, W]`` images (H, W
     multiples of 16) returns the head logits ``[B, N, H/4, W/4]`` (train: 4 heads; eval: classif3).
     """
 
-    training_only_modules = ("classif0", "classif1", "classif2")
-    min_input_size = 0
-    num_groups = 40
+    hourglass_names = ("dres2", "dres3", "dres4")
 
     def __init__(self, config: SGConfig) -> None:
         super().__init__()
@@ -75,23 +72,14 @@ class GwcNetGBackbone(nn.Module):
         self.dres0 = nn.Sequential(convbn3d(self.num_groups, 32, 3, 1, 1), nn.ReLU(inplace=True),
                                    convbn3d(32, 32, 3, 1, 1), nn.ReLU(inplace=True))
         self.dres1 = nn.Sequential(convbn3d(32, 32, 3, 1, 1), nn.ReLU(inplace=True), convbn3d(32, 32, 3, 1, 1))
-        self.dres2 = GwcHourglass(32)
-        self.dres3 = GwcHourglass(32)
-        self.dres4 = GwcHourglass(32)
-        for k in range(4):
-            self.add_module(f"classif{k}", classifier_head())
+        self.add_hourglasses_and_heads(lambda: GwcHourglass(32), classifier_head)
 
-    def init_weights(self, module: nn.Module) -> None:
-        official_init(module)
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> BackboneOutput:
-        fl = self.feature_extraction(left)  # [B, 320, H/4, W/4]
-        fr = self.feature_extraction(right)
-        volume = gwc_volume(fl, fr, self.num_bins, self.num_groups, self.shift0)  # [B, 40, N, H/4, W/4]
+@register_backbone
+class GwcNetGModel(IndependentHeadsModel):
+    """GwcNet-g with Sampling-Gaussian supervision (its group-wise correlation volume and independent heads)."""
 
-        cost0 = self.dres0(volume)
-        cost0 = self.dres1(cost0) + cost0
-        out1 = self.dres2(cost0)
-        out2 = self.dres3(out1)
-        out3 = self.dres4(out2)
-        return BackboneOutput(logits=independent_heads(self, (cost0, out1, out2, out3), self.training))
+    backbone_name = "gwcnet-g"
+    title = "GwcNet-g"
+    bin_multiple = 4
+    network_class = GwcNetGBackbone

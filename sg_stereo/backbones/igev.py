@@ -1,4 +1,4 @@
-"""IGEV-Stereo, as the official ``IGEVStereo`` (``ARCHITECTURES.md`` §5), with an extensible bin range.
+"""IGEV-Stereo, as the official ``IGEVStereo`` (``docs/architectures.md`` §5), with an extensible bin range.
 
 Pipeline, with ``N = config.num_bins`` quarter-resolution bins (48 officially), ``h, w = H/4, W/4``:
 
@@ -46,7 +46,8 @@ from transformers import initialization as init
 
 from ..configuration_sg import SGConfig
 from ..ops import expectation, gwc_volume
-from . import BackboneOutput
+from ..modeling_sg import SGStereoModel
+from . import BackboneOutput, register_backbone
 
 # --------------------------------------------------------------------------------------------------
 # Generic IGEV blocks (§5.2)
@@ -155,6 +156,13 @@ def context_upsample(disp: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
 # MobileNetV2 trunk with the timm ``mobilenetv2_100`` key layout and the IGEV decoder (§5.3)
 
 
+def _conv_bn(cin: int, cout: int, kernel: int, stride: int = 1, groups: int = 1) -> tuple[nn.Conv2d, nn.BatchNorm2d]:
+    """A bias-free ``kernel x kernel`` convolution (same padding) and its BatchNorm, registered by the caller
+    under timm's names (``conv_*`` / ``bn*``)."""
+    conv = nn.Conv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, groups=groups, bias=False)
+    return conv, nn.BatchNorm2d(cout)
+
+
 class DepthwiseSeparable(nn.Module):
     """timm ``DepthwiseSeparableConv``: dw 3x3 + BN + ReLU6, pw 1x1 + BN (linear); skip iff s1 and cin == cout.
 
@@ -164,10 +172,8 @@ class DepthwiseSeparable(nn.Module):
     def __init__(self, cin: int, cout: int, stride: int = 1) -> None:
         super().__init__()
         self.has_skip = stride == 1 and cin == cout
-        self.conv_dw = nn.Conv2d(cin, cin, 3, stride=stride, padding=1, groups=cin, bias=False)
-        self.bn1 = nn.BatchNorm2d(cin)
-        self.conv_pw = nn.Conv2d(cin, cout, 1, bias=False)
-        self.bn2 = nn.BatchNorm2d(cout)
+        self.conv_dw, self.bn1 = _conv_bn(cin, cin, 3, stride, groups=cin)
+        self.conv_pw, self.bn2 = _conv_bn(cin, cout, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.relu6(self.bn1(self.conv_dw(x)))
@@ -186,12 +192,9 @@ class InvertedResidual(nn.Module):
         super().__init__()
         mid = cin * expansion
         self.has_skip = stride == 1 and cin == cout
-        self.conv_pw = nn.Conv2d(cin, mid, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(mid)
-        self.conv_dw = nn.Conv2d(mid, mid, 3, stride=stride, padding=1, groups=mid, bias=False)
-        self.bn2 = nn.BatchNorm2d(mid)
-        self.conv_pwl = nn.Conv2d(mid, cout, 1, bias=False)
-        self.bn3 = nn.BatchNorm2d(cout)
+        self.conv_pw, self.bn1 = _conv_bn(cin, mid, 1)
+        self.conv_dw, self.bn2 = _conv_bn(mid, mid, 3, stride, groups=mid)
+        self.conv_pwl, self.bn3 = _conv_bn(mid, cout, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = F.relu6(self.bn1(self.conv_pw(x)))
@@ -550,16 +553,15 @@ class CombinedGeoEncodingVolume:
 class IGEVBackbone(nn.Module):
     """IGEV-Stereo. ``forward(left, right)`` with **0..255** images ``[B, 3, H, W]`` (H, W multiples of 32).
 
-    Returns a :class:`BackboneOutput` with ``logits = (GEV logits [B, N, H/4, W/4],)``; in train mode
-    ``init_disparity`` ``[B, H, W]`` (the convex-upsampled initial disparity, pixels) and ``iterates``
-    (``config.train_iters`` tensors ``[B, H, W]``); in eval mode ``iterates`` holds only the final
-    disparity after ``config.valid_iters`` iterations and ``init_disparity`` is ``None``.
+    Returns a :class:`BackboneOutput` with ``logits = (GEV logits [B, N, H/4, W/4],)`` and as
+    ``refinements`` the GRU iterates ``[B, H, W]`` (``config.train_iters`` of them in train mode, with
+    their sequence-loss weights; only the final one after ``config.valid_iters`` iterations in eval
+    mode). In train mode ``own_disparities`` holds the convex-upsampled initial disparity ``[B, H, W]``,
+    which stands for the GEV head (the official code supervises it, not the trilinear soft-argmax).
 
     Submodules carry the official names, in the official registration order.
     """
 
-    training_only_modules = ("spx", "spx_2", "spx_4")
-    min_input_size = 0
     num_groups = 8
     hidden_dim = 128
     corr_radius = 4
@@ -679,7 +681,38 @@ class IGEVBackbone(nn.Module):
                 continue
             iterates.append(self.upsample_disp(disp, mask_feat_4, stem_2x))  # [B, H, W]
 
+        weights = tuple(sequence_weights(len(iterates), self.config.igev_gamma))
         if test_mode:
-            return BackboneOutput(logits=(logits,), init_disparity=None, iterates=tuple(iterates))
+            return BackboneOutput(logits=(logits,), refinements=tuple(iterates), refinement_weights=weights)
         init_disp_up = context_upsample(init_disp * 4.0, spx_pred)  # [B, H, W]
-        return BackboneOutput(logits=(logits,), init_disparity=init_disp_up, iterates=tuple(iterates))
+        return BackboneOutput(logits=(logits,), own_disparities=(init_disp_up,), refinements=tuple(iterates),
+                              refinement_weights=weights)
+
+
+def sequence_weights(n: int, gamma: float) -> list[float]:
+    """IGEV's sequence-loss weights ``(gamma ** (15 / (n - 1))) ** (n - 1 - i)``; ``[1.0]`` for ``n = 1``."""
+    if n < 1:
+        raise ValueError(f"need at least one iterate, got {n}")
+    if n == 1:
+        return [1.0]
+    adjusted = gamma ** (15.0 / (n - 1))
+    return [adjusted ** (n - 1 - i) for i in range(n)]
+
+
+@register_backbone
+class IGEVModel(SGStereoModel):
+    """IGEV-Stereo with Sampling-Gaussian supervision of its geometry encoding volume.
+
+    The GEV's distribution is the supervised head (loss weight 1.0; its reported disparity is the
+    convex-upsampled initial disparity, as the official code); the GRU iterates are refinements with
+    IGEV's gamma-decayed L1 sequence loss. Inputs are **0..255** images, H and W multiples of 32.
+    """
+
+    backbone_name = "igev"
+    title = "IGEV-Stereo"
+    official_head_weights = (1.0,)
+    input_multiple = 32
+    bin_multiple = 8
+    normalization = "0-255"
+    training_only_modules = ("spx", "spx_2", "spx_4")
+    network_class = IGEVBackbone

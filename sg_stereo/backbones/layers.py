@@ -1,4 +1,4 @@
-"""Building blocks shared by the backbones (``ARCHITECTURES.md`` §1.2).
+"""Building blocks shared by the backbones (``docs/architectures.md`` §1.2).
 
 Each returns an ``nn.Sequential`` so that the state-dict keys are the official ``.0.weight`` /
 ``.1.{weight, bias, running_mean, running_var, num_batches_tracked}``.
@@ -8,8 +8,13 @@ from __future__ import annotations
 
 import math
 
+import torch
 from torch import nn
 from transformers import initialization as init
+
+from ..modeling_sg import SGStereoModel
+from ..ops import gwc_volume
+from . import BackboneOutput
 
 
 def convbn(cin: int, cout: int, kernel_size: int, stride: int, pad: int, dilation: int) -> nn.Sequential:
@@ -58,8 +63,62 @@ def independent_heads(backbone: nn.Module, costs: tuple, training: bool) -> tupl
     return tuple(o.squeeze(1) if o.dim() == 5 else o for o in outs)
 
 
+def aggregate(volume, stem0: nn.Module, stem1: nn.Module, hourglasses) -> tuple:
+    """GwcNet / MSNet aggregation: ``cost0 = stem1(stem0(V)) + stem0(V)``, then the hourglasses chained.
+
+    Returns ``(cost0, out1, ..., outK)``, the inputs of the heads ``classif0..K``.
+    """
+    cost0 = stem0(volume)
+    costs = [stem1(cost0) + cost0]
+    for hourglass in hourglasses:
+        costs.append(hourglass(costs[-1]))
+    return tuple(costs)
+
+
+class IndependentHeadsNetwork(nn.Module):
+    """The GwcNet-g / MSNet pipeline; subclasses define ``features``, ``cost_volume`` and the names of
+    their stem (``dres0``, ``dres1``), hourglasses and heads ``classif0..3``.
+
+    ``forward(left, right)``: features of each image in separate calls (train-mode BatchNorm statistics
+    are per image, as the official code), the cost volume, :func:`aggregate`, :func:`independent_heads`.
+    """
+
+    hourglass_names: tuple[str, ...] = ()
+    num_groups = 40
+
+    def add_hourglasses_and_heads(self, hourglass, head) -> None:
+        """Register ``hourglass()`` under each of ``hourglass_names``, then ``head()`` as ``classif0..3``
+        (the official registration order, hence the official key order)."""
+        for name in self.hourglass_names:
+            self.add_module(name, hourglass())
+        for k in range(4):
+            self.add_module(f"classif{k}", head())
+
+    def features(self, image: torch.Tensor) -> torch.Tensor:
+        return self.feature_extraction(image)
+
+    def cost_volume(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """Features ``[B, C, h, w]`` each -> group-wise correlation ``[B, num_groups, N, h, w]`` over the
+        bins' shifts (GwcNet-g and MSNet3D: 40 groups of 8 channels)."""
+        return gwc_volume(left, right, self.num_bins, self.num_groups, self.shift0)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor) -> BackboneOutput:
+        volume = self.cost_volume(self.features(left), self.features(right))
+        hourglasses = [getattr(self, name) for name in self.hourglass_names]
+        costs = aggregate(volume, self.dres0, self.dres1, hourglasses)  # cost0, out1, out2, out3
+        return BackboneOutput(logits=independent_heads(self, costs, self.training))
+
+
+class IndependentHeadsModel(SGStereoModel):
+    """Base of the GwcNet-g / MSNet models: four heads ``classif0..3`` (see :func:`independent_heads`)
+    weighted 0.5 / 0.5 / 0.7 / 1.0, of which ``classif0..2`` run in training only."""
+
+    official_head_weights = (0.5, 0.5, 0.7, 1.0)
+    training_only_modules = ("classif0", "classif1", "classif2")
+
+
 def official_init(module: nn.Module) -> None:
-    """The PSMNet / GwcNet / MSNet initialisation rule (``ARCHITECTURES.md`` §1.6).
+    """The PSMNet / GwcNet / MSNet initialisation rule (``docs/architectures.md`` §1.6).
 
     Conv2d/Conv3d weights ~ N(0, sqrt(2 / (prod(kernel) * C_out))) (fan-out He); BatchNorm weight 1,
     bias 0; Linear bias 0. Transposed convolutions and conv biases keep PyTorch's default init, as in

@@ -1,4 +1,4 @@
-"""MobileNet-style blocks and the feature extractor shared by MSNet2D and MSNet3D (``ARCHITECTURES.md`` §4.1-4.2).
+"""MobileNet-style blocks and the feature extractor shared by MSNet2D and MSNet3D (``docs/architectures.md`` §4.1-4.2).
 
 All modules keep the official MobileStereoNet attribute names, so their state-dict keys are the official
 ones: ``.conv.{0,1,3,4,6,7}`` for the inverted residuals, ``downsample`` / ``conv1`` / ``conv2`` for the

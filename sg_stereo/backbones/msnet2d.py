@@ -1,6 +1,6 @@
 """MobileStereoNet-2D (``MSNet2D``, Shamsafar et al. 2022) as an :class:`~sg_stereo.SGStereoModel` backbone.
 
-``ARCHITECTURES.md`` §4.3. The network with ``d_ext = 0`` and trilinear regression is the official
+``docs/architectures.md`` §4.3. The network with ``d_ext = 0`` and trilinear regression is the official
 ``MSNet2D(maxdisp)``; its state-dict keys are the official ones. With ``N = config.num_bins`` bins:
 
 1. ``feature_extraction`` (MobileNet features with ReLUs after ``firstconv``) and ``preconv11``
@@ -22,8 +22,8 @@ from torch import nn
 
 from ..configuration_sg import SGConfig
 from ..ops import interlaced_volume
-from . import BackboneOutput
-from .layers import convbn, deconvbn2d, independent_heads, official_init
+from . import register_backbone
+from .layers import IndependentHeadsModel, IndependentHeadsNetwork, convbn, deconvbn2d
 from .mobilenet import FeatureExtraction, MobileHourglass, MobileV2_Residual
 
 
@@ -36,7 +36,7 @@ def _classifier(channels: int) -> nn.Sequential:
     )
 
 
-class MSNet2DBackbone(nn.Module):
+class MSNet2DBackbone(IndependentHeadsNetwork):
     """MSNet2D: ``forward(left, right)`` with ``[B, 3, H, W]`` ImageNet-normalised images (H, W multiples
     of 16) -> :class:`BackboneOutput` whose ``logits`` are ``[B, N, H/4, W/4]`` (train mode: the four heads
     ``classif0..3`` on ``cost0, out1, out2, out3``; eval mode: ``classif3`` only).
@@ -45,8 +45,8 @@ class MSNet2DBackbone(nn.Module):
     of the feature layers, and the volume layers (``conv3d``, ``volume11``) once per shift.
     """
 
-    training_only_modules = ("classif0", "classif1", "classif2")
-    min_input_size = 0
+
+    hourglass_names = ("encoder_decoder1", "encoder_decoder2", "encoder_decoder3")
 
     def __init__(self, config: SGConfig) -> None:
         super().__init__()
@@ -91,15 +91,7 @@ class MSNet2DBackbone(nn.Module):
             nn.ReLU(inplace=True),
             MobileV2_Residual(n, n, 1, dres_e),
         )
-        self.encoder_decoder1 = MobileHourglass(n, MobileV2_Residual, deconvbn2d)
-        self.encoder_decoder2 = MobileHourglass(n, MobileV2_Residual, deconvbn2d)
-        self.encoder_decoder3 = MobileHourglass(n, MobileV2_Residual, deconvbn2d)
-        for k in range(4):
-            self.add_module(f"classif{k}", _classifier(n))
-
-    def init_weights(self, module: nn.Module) -> None:
-        """Official initialisation of one module (fan-out He convs, BN 1/0; biases and deconvs default)."""
-        official_init(module)
+        self.add_hourglasses_and_heads(lambda: MobileHourglass(n, MobileV2_Residual, deconvbn2d), lambda: _classifier(n))
 
     def features(self, image: torch.Tensor) -> torch.Tensor:
         """``[B, 3, H, W] -> [B, 32, H/4, W/4]``: ``feature_extraction`` then ``preconv11``."""
@@ -109,15 +101,15 @@ class MSNet2DBackbone(nn.Module):
         """The learned per-shift reduction: interleaved pair ``[B, 1, 64, h, w'] -> [B, 1, h, w']``."""
         return self.volume11(self.conv3d(pair).squeeze(2))
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> BackboneOutput:
-        feat_left = self.features(left)  # separate calls: per-image BN statistics in train mode
-        feat_right = self.features(right)
-        volume = interlaced_volume(feat_left, feat_right, self.num_bins, self.shift0, self.collapse)  # [B, N, h, w]
+    def cost_volume(self, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        """Features ``[B, 32, h, w]`` each -> the interlaced, learned volume ``[B, N, h, w]``."""
+        return interlaced_volume(left, right, self.num_bins, self.shift0, self.collapse)
 
-        cost0 = self.dres0(volume)
-        cost0 = self.dres1(cost0) + cost0
-        out1 = self.encoder_decoder1(cost0)
-        out2 = self.encoder_decoder2(out1)
-        out3 = self.encoder_decoder3(out2)
 
-        return BackboneOutput(logits=independent_heads(self, (cost0, out1, out2, out3), self.training))
+@register_backbone
+class MSNet2DModel(IndependentHeadsModel):
+    """MobileStereoNet-2D with Sampling-Gaussian supervision (its 2D aggregation, whose channels are the bins (any bin count))."""
+
+    backbone_name = "msnet2d"
+    title = "MobileStereoNet-2D"
+    network_class = MSNet2DBackbone

@@ -1,6 +1,6 @@
 """MobileStereoNet-3D (``MSNet3D``, Shamsafar et al. 2022) as an :class:`~sg_stereo.SGStereoModel` backbone.
 
-``ARCHITECTURES.md`` §4.4. The network with ``d_ext = 0`` and trilinear regression is the official
+``docs/architectures.md`` §4.4. The network with ``d_ext = 0`` and trilinear regression is the official
 ``MSNet3D(maxdisp)``; its state-dict keys are the official ones. With ``N = config.num_bins`` bins:
 
 1. ``feature_extraction`` (MobileNet features, no extra ReLUs) on the left and the right image
@@ -17,17 +17,15 @@ their identity (the official stride check compares an int with a tuple). Only th
 
 from __future__ import annotations
 
-import torch
 from torch import nn
 
 from ..configuration_sg import SGConfig
-from ..ops import gwc_volume
-from . import BackboneOutput
-from .layers import classifier_head, deconvbn3d, independent_heads, official_init
+from . import register_backbone
+from .layers import IndependentHeadsModel, IndependentHeadsNetwork, classifier_head, deconvbn3d
 from .mobilenet import FeatureExtraction, MobileHourglass, MobileV2_Residual_3D
 
 
-class MSNet3DBackbone(nn.Module):
+class MSNet3DBackbone(IndependentHeadsNetwork):
     """MSNet3D: ``forward(left, right)`` with ``[B, 3, H, W]`` ImageNet-normalised images (H, W multiples
     of 16) -> :class:`BackboneOutput` whose ``logits`` are ``[B, N, H/4, W/4]`` (train mode: the four heads
     ``classif0..3`` on ``cost0, out1, out2, out3``; eval mode: ``classif3`` only).
@@ -36,9 +34,7 @@ class MSNet3DBackbone(nn.Module):
     feature-extractor calls.
     """
 
-    training_only_modules = ("classif0", "classif1", "classif2")
-    min_input_size = 0
-    num_groups = 40
+    hourglass_names = ("encoder_decoder1", "encoder_decoder2", "encoder_decoder3")
 
     def __init__(self, config: SGConfig) -> None:
         super().__init__()
@@ -56,25 +52,14 @@ class MSNet3DBackbone(nn.Module):
             MobileV2_Residual_3D(c, c, 1, dres_e),
             MobileV2_Residual_3D(c, c, 1, dres_e),
         )
-        self.encoder_decoder1 = MobileHourglass(c, MobileV2_Residual_3D, deconvbn3d)
-        self.encoder_decoder2 = MobileHourglass(c, MobileV2_Residual_3D, deconvbn3d)
-        self.encoder_decoder3 = MobileHourglass(c, MobileV2_Residual_3D, deconvbn3d)
-        for k in range(4):
-            self.add_module(f"classif{k}", classifier_head(c))
+        self.add_hourglasses_and_heads(lambda: MobileHourglass(c, MobileV2_Residual_3D, deconvbn3d), lambda: classifier_head(c))
 
-    def init_weights(self, module: nn.Module) -> None:
-        """Official initialisation of one module (fan-out He convs, BN 1/0; deconvs default)."""
-        official_init(module)
 
-    def forward(self, left: torch.Tensor, right: torch.Tensor) -> BackboneOutput:
-        feat_left = self.feature_extraction(left)  # separate calls: per-image BN statistics in train mode
-        feat_right = self.feature_extraction(right)
-        volume = gwc_volume(feat_left, feat_right, self.num_bins, self.num_groups, self.shift0)  # [B, 40, N, h, w]
+@register_backbone
+class MSNet3DModel(IndependentHeadsModel):
+    """MobileStereoNet-3D with Sampling-Gaussian supervision (its group-wise correlation volume and 3D MobileNet blocks)."""
 
-        cost0 = self.dres0(volume)
-        cost0 = self.dres1(cost0) + cost0
-        out1 = self.encoder_decoder1(cost0)
-        out2 = self.encoder_decoder2(out1)
-        out3 = self.encoder_decoder3(out2)
-
-        return BackboneOutput(logits=independent_heads(self, (cost0, out1, out2, out3), self.training))
+    backbone_name = "msnet3d"
+    title = "MobileStereoNet-3D"
+    bin_multiple = 4
+    network_class = MSNet3DBackbone

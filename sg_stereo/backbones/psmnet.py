@@ -1,4 +1,4 @@
-"""PSMNet (stacked hourglass), as in the official ``models/stackhourglass.py`` (``ARCHITECTURES.md`` §2).
+"""PSMNet (stacked hourglass), as in the official ``models/stackhourglass.py`` (``docs/architectures.md`` §2).
 
 Pipeline, with ``N = config.num_bins`` quarter-resolution bins (48 officially):
 
@@ -22,8 +22,9 @@ from torch import nn
 
 from ..configuration_sg import SGConfig
 from ..ops import concat_volume
-from . import BackboneOutput
-from .layers import classifier_head, convbn, convbn3d, deconvbn3d, official_init
+from ..modeling_sg import SGStereoModel
+from . import BackboneOutput, register_backbone
+from .layers import classifier_head, convbn, convbn3d, deconvbn3d
 from .resnet_features import ResNetTrunk
 
 
@@ -85,9 +86,6 @@ class PSMNetBackbone(nn.Module):
     images (H, W multiples of 16 and >= 256) returns the cumulative head logits ``[B, N, H/4, W/4]``.
     """
 
-    training_only_modules: tuple[str, ...] = ()
-    min_input_size = 256
-
     def __init__(self, config: SGConfig) -> None:
         super().__init__()
         self.num_bins = config.num_bins
@@ -101,9 +99,6 @@ class PSMNetBackbone(nn.Module):
         self.classif1 = classifier_head()
         self.classif2 = classifier_head()
         self.classif3 = classifier_head()
-
-    def init_weights(self, module: nn.Module) -> None:
-        official_init(module)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor) -> BackboneOutput:
         fl = self.feature_extraction(left)  # [B, 32, H/4, W/4]
@@ -124,3 +119,16 @@ class PSMNetBackbone(nn.Module):
         cost3 = self.classif3(out3) + cost2
         heads = (cost1, cost2, cost3) if self.training else (cost3,)
         return BackboneOutput(logits=tuple(c.squeeze(1) for c in heads))
+
+
+@register_backbone
+class PSMNetModel(SGStereoModel):
+    """PSMNet with Sampling-Gaussian supervision: three cumulative heads (0.5 / 0.7 / 1.0), ImageNet-normalised
+    inputs, H and W multiples of 16 and at least 256 (the 64x64 pooling branch at 1/4 resolution)."""
+
+    backbone_name = "psmnet"
+    title = "PSMNet (stacked hourglass)"
+    official_head_weights = (0.5, 0.7, 1.0)
+    bin_multiple = 4
+    min_input_size = 256
+    network_class = PSMNetBackbone

@@ -1,4 +1,4 @@
-"""The ResNet-style 2D feature trunk shared by PSMNet and GwcNet (``ARCHITECTURES.md`` §2.1).
+"""The ResNet-style 2D feature trunk shared by PSMNet and GwcNet (``docs/architectures.md`` §2.1).
 
 ``firstconv`` (3 convbn + ReLU, 1/2) -> ``layer1`` (3 BasicBlocks, 32 ch) -> ``layer2`` (16 blocks,
 64 ch, 1/4) -> ``layer3`` (3 blocks, 128 ch) -> ``layer4`` (3 blocks, 128 ch, dilation 2). There is

@@ -38,16 +38,8 @@ import datasets
 import numpy as np
 import torch
 
-from .formats import (
-    StereoDataError,
-    image_size,
-    read_image,
-    read_kitti_disparity,
-    read_kitti_obj_map,
-    read_mask,
-    read_middlebury_disparity,
-    read_pfm,
-)
+from .formats import StereoDataError, image_size, read_image, read_mask, read_pfm
+from .formats import read_kitti_disparity, read_kitti_obj_map, read_middlebury_disparity
 
 logger = logging.getLogger(__name__)
 

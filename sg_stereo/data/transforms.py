@@ -28,8 +28,8 @@ import cv2
 import numpy as np
 import torch
 
-from ..configuration_sg import NORMALIZATION
-from ..ops import IMAGENET_MEAN, IMAGENET_STD, NORMALIZATION_MODES, denormalize, normalize  # noqa: F401 (re-exported)
+from ..image_processing import IMAGENET_MEAN, IMAGENET_STD, NORMALIZATION_MODES, denormalize, normalize  # noqa: F401 (re-exported)
+from ..image_processing import normalize_hwc
 
 __all__ = [
     "IMAGENET_MEAN",
@@ -57,10 +57,10 @@ _YIQ2RGB = np.linalg.inv(_RGB2YIQ)
 # Normalisation
 # ============================================================================================
 def normalization_for_backbone(backbone: str) -> str:
-    """``"0-255"`` for IGEV-Stereo, ``"imagenet"`` for PSMNet, GwcNet-g and MobileStereoNet."""
-    if backbone not in NORMALIZATION:
-        raise ValueError(f"unknown backbone {backbone!r}; choose one of {sorted(NORMALIZATION)}")
-    return NORMALIZATION[backbone]
+    """How ``backbone`` expects its images (its registered model class says): ``"imagenet"`` or ``"0-255"``."""
+    from ..backbones import get_backbone_class
+
+    return get_backbone_class(backbone).normalization
 
 
 # ============================================================================================
@@ -82,22 +82,6 @@ def _to_numpy_sample(sample: dict[str, Any]) -> dict[str, Any]:
         if img.ndim != 3 or img.shape[2] != 3:
             raise ValueError(f"{key}: expected an image [H, W, 3] (numpy) or [3, H, W] (torch), got {img.shape}")
     return out
-
-
-_MEAN_255 = np.array(IMAGENET_MEAN, dtype=np.float32) * 255.0
-_INV_STD_255 = 1.0 / (np.array(IMAGENET_STD, dtype=np.float32) * 255.0)
-
-
-def _images_to_tensor(img: np.ndarray, mode: str) -> torch.Tensor:
-    """``[H, W, 3]`` (uint8 or float, 0..255) -> normalised ``float32 [3, H, W]`` tensor.
-
-    Same result as :func:`normalize`, computed in numpy: no torch intra-op threads in the data
-    path (they are slow when DataLoader workers and the trainer compete for cores).
-    """
-    x = np.asarray(img, dtype=np.float32)
-    if mode == "imagenet":
-        x = (x - _MEAN_255) * _INV_STD_255
-    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
 
 
 def _maps_to_tensors(sample: dict[str, Any], out: dict[str, Any]) -> None:
@@ -422,8 +406,8 @@ class StereoTransform:
         out: dict[str, Any] = {}
         if "name" in s:
             out["name"] = s["name"]
-        out["left"] = _images_to_tensor(left, self.normalize)
-        out["right"] = _images_to_tensor(right, self.normalize)
+        out["left"] = normalize_hwc(left, self.normalize)
+        out["right"] = normalize_hwc(right, self.normalize)
         rest = {k: v for k, v in s.items() if k not in ("name", "left", "right")}
         _maps_to_tensors(rest, out)
         if "disparity" in out:
@@ -445,7 +429,6 @@ class EvalTransform:
 
     normalize: str = "imagenet"
     max_disp: Optional[float] = None
-    sparse: Optional[bool] = None  # unused; accepted for symmetry with StereoTransform
 
     def __post_init__(self) -> None:
         if self.normalize not in NORMALIZATION_MODES:
@@ -456,8 +439,8 @@ class EvalTransform:
         out: dict[str, Any] = {}
         if "name" in s:
             out["name"] = s["name"]
-        out["left"] = _images_to_tensor(s["left"], self.normalize)
-        out["right"] = _images_to_tensor(s["right"], self.normalize)
+        out["left"] = normalize_hwc(s["left"], self.normalize)
+        out["right"] = normalize_hwc(s["right"], self.normalize)
         if "disparity" in s and self.max_disp is not None:
             d = s["disparity"]
             s["valid"] = s["valid"] & (d > 0) & (d < self.max_disp)

@@ -1,0 +1,260 @@
+"""The predictor: :class:`StereoPredictor` (reusable) and :func:`predict` (one-off).
+
+They take image pairs in any form :func:`~sg_stereo.inference.load_image` accepts, prepare them with
+a :class:`~sg_stereo.image_processing.StereoImageProcessor` (normalise, pad at the top and on the
+right), run the network, crop the outputs back and return a :class:`PredictionResult` per pair.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..image_processing import Padding, StereoImageProcessor
+from ..modeling_sg import SGStereoModel
+from ..ops import uncertainty as distribution_std
+from .images import ImageInput, check_value_range, load_pair, split_images
+from .visualize import OutputOptions, PredictionResult, make_prediction_result
+
+__all__ = ["StereoPredictor", "predict"]
+
+
+def _check_batch_size(batch_size: Any) -> int:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+    return batch_size
+
+
+def _per_item(name: str, value: Any, n: int) -> list[Any]:
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value.item()
+    if isinstance(value, (list, tuple, np.ndarray)):
+        if len(value) != n:
+            raise ValueError(f"{name} has {len(value)} entries for {n} image pairs")
+        return list(value)
+    return [value] * n
+
+
+def _resolve_dtype(dtype: torch.dtype | str | None) -> torch.dtype | None:
+    if isinstance(dtype, str):
+        if not isinstance(getattr(torch, dtype, None), torch.dtype):
+            raise ValueError(f"unknown dtype {dtype!r}")
+        dtype = getattr(torch, dtype)
+    if dtype is not None and not dtype.is_floating_point:
+        raise ValueError(f"dtype must be a floating-point dtype, got {dtype}")
+    return dtype
+
+
+class StereoPredictor:
+    """Runs an :class:`~sg_stereo.SGStereoModel` on image pairs.
+
+    Args:
+        model: an :class:`~sg_stereo.SGStereoModel`, or a ``save_pretrained`` directory (or Hub id) to
+            load one from.
+        device: where to run (default: the model's device for a model object; ``cuda`` if available,
+            else ``cpu``, for a directory). A model object is moved there (``Module.to`` is in place).
+        dtype: run the network in this dtype (e.g. ``torch.float16`` / ``torch.bfloat16`` on a GPU, or
+            the string ``"float16"``); default: the model's dtype (float32 when loading). A model object
+            is converted in place. Outputs are always float32 numpy.
+        batch_size: how many pairs of one size go through the network together when lists are given.
+        padding_mode: ``"replicate"`` (default) or ``"zeros"`` -- see :mod:`sg_stereo.image_processing`.
+
+    ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
+    config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
+    eval mode; a model object that was in training mode is put back in training mode afterwards.
+    """
+
+    def __init__(
+        self,
+        model: SGStereoModel | str | os.PathLike,
+        device: str | torch.device | None = None,
+        dtype: torch.dtype | str | None = None,
+        batch_size: int = 1,
+        padding_mode: str = "replicate",
+    ) -> None:
+        dtype = _resolve_dtype(dtype)
+        if isinstance(model, (str, os.PathLike)):
+            model = SGStereoModel.from_pretrained(model)
+            if device is None:
+                device = "cuda" if torch.cuda.is_available() else "cpu"
+        elif not isinstance(model, SGStereoModel):
+            raise TypeError(f"model must be an SGStereoModel or a save_pretrained directory, got {type(model).__name__}")
+        if device is not None:
+            model.to(torch.device(device))
+        if dtype is not None:
+            model.to(dtype)
+        self.batch_size = _check_batch_size(batch_size)
+        self.processor = StereoImageProcessor.from_model(model, padding_mode=padding_mode)
+        self.model = model
+
+    # ------------------------------------------------------------------------------ properties
+    @property
+    def config(self):
+        return self.model.config
+
+    @property
+    def device(self) -> torch.device:
+        return next(self.model.parameters()).device
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return next(self.model.parameters()).dtype
+
+    @property
+    def padding_mode(self) -> str:
+        return self.processor.padding_mode
+
+    def padded_size(self, height: int, width: int) -> tuple[int, int]:
+        """The network input size for an ``H x W`` image: multiples of ``config.input_multiple``, at
+        least the model's minimum input size."""
+        return self.processor.padded_size(height, width)
+
+    # --------------------------------------------------------------------------------- stages
+    def prepare_pair(self, left: ImageInput, right: ImageInput, index: int | None = None, value_range: str = "auto"):
+        """Load and check one pair: ``(left, right)`` ``float32 [3, H, W]`` in 0..255."""
+        return load_pair(left, right, index, value_range)
+
+    def pad(self, x: torch.Tensor) -> tuple[torch.Tensor, Padding]:
+        """Pad ``[B, C, H, W]`` at the top and on the right; returns ``(padded, (top, right))``."""
+        return self.processor.pad(x)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor, padding: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The network on prepared inputs (``processor.preprocess``): ``(disparity, uncertainty)``,
+        float32 ``[B, H, W]`` on the CPU, the padding cropped."""
+        model = self.model
+        was_training = model.training
+        model.eval()
+        try:
+            with torch.inference_mode():
+                out = model(left, right)
+                disp = self.processor.postprocess(out.disparity, padding).float()
+                if out.probability is None or out.bin_values is None:  # a head without a distribution
+                    unc = torch.full_like(disp, float("nan"))
+                else:
+                    prob = self.processor.postprocess(out.probability, padding).float()
+                    unc = distribution_std(prob, out.bin_values.float())
+                return disp.cpu(), unc.cpu()
+        finally:
+            if was_training:
+                model.train()
+
+    def infer(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run the network on a batch of same-size pairs.
+
+        Args:
+            left, right: ``[B, 3, H, W]`` float images with values 0..255 (any device).
+
+        Returns:
+            ``(disparity, uncertainty)``, float32 ``[B, H, W]`` on the CPU, cropped to ``H x W``.
+        """
+        with torch.inference_mode():
+            lx, rx, padding = self.processor.preprocess(left, right, device=self.device, dtype=self.dtype)
+        return self.forward(lx, rx, padding)
+
+    def make_result(
+        self,
+        disparity: torch.Tensor | np.ndarray,
+        uncertainty: torch.Tensor | np.ndarray,
+        focal_length: float | None = None,
+        baseline: float | None = None,
+        colormap: str = "turbo",
+        color_range: tuple[float, float] | None = None,
+    ) -> PredictionResult:
+        """Numpy outputs, colour map and depth for one pair (``[H, W]`` maps)."""
+        options = OutputOptions.create(focal_length, baseline, colormap, color_range)
+        return make_prediction_result(disparity, uncertainty, options)
+
+    # ---------------------------------------------------------------------------------- public
+    def predict(
+        self,
+        left: ImageInput | Sequence[ImageInput],
+        right: ImageInput | Sequence[ImageInput],
+        *,
+        focal_length: float | Sequence[float] | None = None,
+        baseline: float | Sequence[float] | None = None,
+        value_range: str = "auto",
+        colormap: str = "turbo",
+        color_range: tuple[float, float] | None = None,
+        batch_size: int | None = None,
+    ) -> PredictionResult | list[PredictionResult]:
+        """Predict the disparity of one pair, or of lists of pairs.
+
+        Args:
+            left, right: one image each, or equally long lists (or ``[B, 3, H, W]`` tensors) of images.
+            focal_length, baseline: for ``depth`` (both or neither); a number, or one per pair.
+            value_range: ``"auto"``, ``"0-1"`` or ``"0-255"`` for float inputs (:mod:`~sg_stereo.inference.images`).
+            colormap: colour map of ``colored`` (:data:`COLORMAPS`).
+            color_range: ``(vmin, vmax)`` of the colour map (default: 0 to the 99th percentile).
+            batch_size: overrides the predictor's ``batch_size``.
+
+        Returns:
+            A :class:`PredictionResult`, or a list of them (in input order) for list/batch inputs.
+        """
+        # every option is checked once, here, before any image is loaded (depth per pair)
+        options = OutputOptions.create(None, None, colormap, color_range)
+        check_value_range(value_range)
+        bs = _check_batch_size(self.batch_size if batch_size is None else batch_size)
+        lefts, left_batch = split_images(left, "left")
+        rights, right_batch = split_images(right, "right")
+        if left_batch != right_batch or len(lefts) != len(rights):
+            raise ValueError(
+                f"left and right must both be single images or both lists of the same length, got "
+                f"{len(lefts) if left_batch else 'one image'} left and {len(rights) if right_batch else 'one image'} right"
+            )
+        n = len(lefts)
+        per_pair = [options.with_depth(f, b) for f, b in zip(_per_item("focal_length", focal_length, n), _per_item("baseline", baseline, n))]
+        # Consecutive pairs of equal size are batched (padding, and so the result, is then the same
+        # as one pair at a time); images are loaded lazily, so long lists do not fill the memory.
+        results: list[PredictionResult] = []
+        batch: list[tuple[int, torch.Tensor, torch.Tensor]] = []
+
+        def flush() -> None:
+            lb = torch.stack([lt for _, lt, _ in batch]).to(self.device)
+            rb = torch.stack([rt for _, _, rt in batch]).to(self.device)
+            disp, unc = self.infer(lb, rb)
+            for k, (i, _, _) in enumerate(batch):
+                results.append(make_prediction_result(disp[k], unc[k], per_pair[i]))
+            batch.clear()
+
+        for i in range(n):
+            lt, rt = load_pair(lefts[i], rights[i], i if left_batch else None, value_range, checked=True)
+            if batch and (batch[0][1].shape != lt.shape or len(batch) == bs):
+                flush()
+            batch.append((i, lt, rt))
+        flush()
+        return results if left_batch else results[0]
+
+    __call__ = predict
+
+    def __repr__(self) -> str:
+        return (
+            f"StereoPredictor(backbone={self.config.backbone!r}, device={self.device}, dtype={self.dtype}, "
+            f"batch_size={self.batch_size}, padding_mode={self.padding_mode!r})"
+        )
+
+
+def predict(
+    left: ImageInput | Sequence[ImageInput],
+    right: ImageInput | Sequence[ImageInput],
+    model: SGStereoModel | str | os.PathLike,
+    *,
+    device: str | torch.device | None = None,
+    dtype: torch.dtype | str | None = None,
+    batch_size: int = 1,
+    padding_mode: str = "replicate",
+    **options: Any,
+) -> PredictionResult | list[PredictionResult]:
+    """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode).predict(left, right, **options)``.
+
+    ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``
+    (see :meth:`StereoPredictor.predict`). For many calls, build a :class:`StereoPredictor` once
+    (a directory is loaded on every ``predict`` call).
+    """
+    if model is None:
+        raise TypeError("predict() needs model=: an SGStereoModel or a save_pretrained directory")
+    predictor = StereoPredictor(model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode)
+    return predictor.predict(left, right, **options)

@@ -1,0 +1,61 @@
+"""The model and optimiser of a run, and a digest of its parameters (to check data-parallel ranks)."""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import logging
+import re
+from pathlib import Path
+
+import torch
+
+from ..configuration_sg import SGConfig
+from ..modeling_sg import SGStereoModel
+from .arguments import TrainingConfig
+
+logger = logging.getLogger("sg_stereo.training")
+
+
+def _sg_fields() -> set[str]:
+    return {p for p in inspect.signature(SGConfig.__init__).parameters if p not in ("self", "backbone", "kwargs")}
+
+
+def build_model(cfg: TrainingConfig) -> SGStereoModel:
+    """A fresh model from the SG settings, or ``init_from``'s weights loaded strictly into it."""
+    config = cfg.sg_config()
+    src = cfg.init_from
+    if not src:
+        return SGStereoModel(config)
+    path = Path(src)
+    if path.is_dir() or (not path.exists() and re.fullmatch(r"[\w.-]+/[\w.-]+", src)):
+        logger.info("initialising from the save_pretrained model %s", src)
+        return SGStereoModel.from_pretrained(src, config=config)
+    if path.is_file():
+        from ..convert import from_official, load_checkpoint_file
+
+        logger.info("initialising from the official checkpoint %s", src)
+        sg = {k: v for k, v in config.to_dict().items() if k in _sg_fields()}
+        return from_official(cfg.backbone, load_checkpoint_file(path), **sg)
+    raise FileNotFoundError(f"init_from: {src} is neither a model directory nor a checkpoint file")
+
+
+def build_optimizer(cfg: TrainingConfig, model: torch.nn.Module) -> torch.optim.Optimizer:
+    opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
+    return opt_cls(model.parameters(), lr=cfg.lr, betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps,
+                   weight_decay=cfg.weight_decay)
+
+
+def parameter_digest(model: torch.nn.Module, buffers: bool = False) -> str:
+    """SHA-256 of every parameter (and with ``buffers`` every buffer): names and bytes.
+
+    Data-parallel ranks hold identical parameters; their BatchNorm running statistics differ after the
+    last step (each rank updated them with its own batch), hence ``buffers=False`` by default."""
+    h = hashlib.sha256()
+    tensors = dict(model.named_parameters())
+    if buffers:
+        tensors.update(dict(model.named_buffers()))
+    for name, t in sorted(tensors.items()):
+        h.update(name.encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
