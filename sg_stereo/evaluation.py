@@ -36,8 +36,11 @@ convention). :func:`format_summary` prints them as a table.
 
 from __future__ import annotations
 
+import argparse
+import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -51,10 +54,11 @@ from .model_card import DATASETS
 from .modeling_sg import SGStereoModel
 
 __all__ = ["EVAL_DATASETS", "dataset_root", "evaluate", "evaluation_max_disp", "format_summary", "load_eval_dataset",
-           "sample_masks"]
+           "main", "sample_masks"]
 
-#: Dataset names understood by :func:`load_eval_dataset` (and ``scripts/evaluate.py``): the package's one
-#: table of datasets, :data:`sg_stereo.model_card.DATASETS`.
+#: Dataset names understood by :func:`load_eval_dataset` (and ``scripts/evaluate.py``): the keys of the
+#: package's one table of datasets, :data:`sg_stereo.model_card.DATASETS` (``folder``: your own folders,
+#: :func:`sg_stereo.data.load_folder`).
 EVAL_DATASETS = tuple(DATASETS)
 #: The SceneFlow-format datasets, scored on ``gt < max_disp`` (see the masking rule above).
 SCENEFLOW_FORMAT = ("synthetic", "sceneflow")
@@ -98,7 +102,7 @@ def load_eval_dataset(name: str, root: str | os.PathLike, split: str | None = No
         root: the dataset root (the layouts of :mod:`sg_stereo.data.loaders`; ``kitti-mix``: a folder
             holding both KITTI sets or ``"ROOT2012,ROOT2015"``).
         split: SceneFlow/synthetic ``"test"``/``"train"``; KITTI ``"val"``/``"train"``/``"trainval"``/``"test"``;
-            Middlebury ``"train"``/``"test"`` (default: :data:`DEFAULT_SPLITS`).
+            Middlebury ``"train"``/``"test"``; folder ``"val"``/``"train"``/``"all"`` (default: :data:`DEFAULT_SPLITS`).
         max_disp: SceneFlow-format sets: ``valid`` requires ``gt < max_disp`` (default 192); ignored otherwise
             (pass ``max_disp`` to :func:`evaluate` to restrict every dataset).
         **kwargs: loader options (``pass_``, ``list_file``, ``resolution``, ``val_ids``, ...).
@@ -109,7 +113,9 @@ def load_eval_dataset(name: str, root: str | os.PathLike, split: str | None = No
     split = DEFAULT_SPLITS[key] if split is None else split
     if key.startswith("kitti"):
         kwargs.setdefault("mask", "occ")  # ``all`` = disp_occ; ``noc`` comes from disp_noc as valid_noc
-    return build_dataset(key, dataset_root(key, root), split, max_disp=192 if max_disp is None else max_disp, **kwargs)
+    if max_disp is None and key != "folder":  # a folder is scored on every pixel with ground truth, like KITTI
+        max_disp = 192
+    return build_dataset(key, dataset_root(key, root), split, max_disp=max_disp, **kwargs)
 
 
 def _to_numpy(x: Any) -> np.ndarray:
@@ -294,3 +300,90 @@ def format_summary(result: dict[str, Any], pooled: bool = True) -> str:
     for r in rows:
         out.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
     return "\n".join(out)
+
+
+# ============================================================================================
+# Command line: sg-stereo evaluate / scripts/evaluate.py
+# ============================================================================================
+CLI_DOC = """Evaluate an sg_stereo model on SceneFlow, KITTI 2012/2015, Middlebury, a synthetic set or your own folders.
+
+    sg-stereo evaluate --model outputs/msnet2d-sg --dataset kitti2015 --data-root data/kitti2015 \\
+        --split val --output-json kitti15_val.json
+
+Reports EPE (px), D1 (% of pixels with error > 3 px and > 5 %) and bad-1/2/3 (%): on SceneFlow (and the
+synthetic SceneFlow-format sets) over pixels with ``0 < gt < max_disp``; on KITTI over the ``all`` (disp_occ)
+and ``noc`` (disp_noc) masks, with bg/fg splits from ``obj_map`` on KITTI 2015; on Middlebury over all (and
+non-occluded) pixels; on a folder (``--dataset folder``: left/, right/, disparity/, optional valid/ and
+splits/{train,val}.txt) over every pixel with ground truth (split ``val``, ``train`` or ``all``).
+Each row gives the mean over images and, as "(pooled)", the value over all pixels of all images.
+``--save-kitti-submission DIR`` writes the predictions as the benchmark's 16-bit PNGs named like
+the left images (use ``--split test`` for the test set; zip them as ``disp_0/`` for KITTI 2015).
+"""
+
+
+def parse_args(argv: Sequence[str] | None = None):
+    from .cli import ArgumentParser, _prog
+
+    summary, epilog = CLI_DOC.split("\n\n", 1)
+    p = ArgumentParser(prog=_prog("evaluate"), description=summary, epilog=epilog,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", required=True, help="a save_pretrained directory (or Hub id) of an SGStereoModel")
+    p.add_argument("--dataset", required=True, choices=EVAL_DATASETS)
+    p.add_argument("--data-root", required=True, help="dataset root folder")
+    p.add_argument("--split", default=None, help=f"dataset split (default: {DEFAULT_SPLITS})")
+    p.add_argument("--output-json", default=None, help="write the summary and per-image metrics here")
+    p.add_argument("--save-kitti-submission", default=None, metavar="DIR", help="write 16-bit PNG predictions (KITTI format) to DIR")
+    p.add_argument("--max-images", type=int, default=None, help="only the first N pairs")
+    p.add_argument("--max-disp", type=float, default=None, help="score only pixels with gt < MAX_DISP (default: the model's max_disp on SceneFlow/synthetic, none elsewhere)")
+    p.add_argument("--pass", dest="pass_", default="finalpass", choices=["finalpass", "cleanpass"], help="SceneFlow render pass")
+    p.add_argument("--list-file", default=None, help="SceneFlow: a GwcNet-style list of 'left right disparity' paths")
+    p.add_argument("--resolution", default="F", choices=["F", "H", "Q"], help="Middlebury (MiddEval3) resolution")
+    p.add_argument("--device", default=None, help="cpu, cuda, ... (default: cuda if available)")
+    p.add_argument("--dtype", default=None, choices=["float32", "float16", "bfloat16"])
+    p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (same-size pairs only)")
+    p.add_argument("--padding", default="replicate", choices=["replicate", "zeros"], help="padding mode (zeros = official KITTI test protocol)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    if args.batch_size < 1:
+        p.error(f"--batch-size must be at least 1, got {args.batch_size}")
+    if args.max_images is not None and args.max_images < 1:
+        p.error(f"--max-images must be at least 1, got {args.max_images}")
+    return args
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``sg-stereo evaluate`` / ``scripts/evaluate.py``: 0 on success, 2 (one ``error:`` line) on a bad
+    argument, model or dataset folder."""
+    from .cli import fail
+    from .configuration_sg import SGConfig
+    from .data.formats import StereoDataError
+
+    args = parse_args(argv)
+    kwargs: dict[str, Any] = {}
+    if args.dataset in SCENEFLOW_FORMAT:
+        kwargs = {"pass_": args.pass_, "list_file": args.list_file}
+    elif args.dataset == "middlebury":
+        kwargs = {"resolution": args.resolution}
+    try:  # a missing or malformed model / dataset folder: one line, exit status 2 (checked before the weights load)
+        config = SGConfig.from_pretrained(args.model)
+        max_disp = evaluation_max_disp(args.dataset, config.max_disp, args.max_disp)
+        dataset = load_eval_dataset(args.dataset, args.data_root, args.split, max_disp=max_disp, **kwargs)
+        predictor = StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size,
+                                    padding_mode=args.padding)
+        result = evaluate(predictor, dataset, dataset_name=args.dataset, max_disp=max_disp, max_images=args.max_images,
+                          save_kitti_submission=args.save_kitti_submission, progress=not args.no_progress)
+    except (OSError, ValueError, StereoDataError) as error:
+        return fail(error)
+    result["split"] = args.split or DEFAULT_SPLITS[args.dataset]
+    result["model_path"] = str(args.model)
+    result["data_root"] = str(args.data_root)
+    print(format_summary(result))
+    if args.output_json:
+        path = Path(args.output_json)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(result, indent=2))
+        print(f"wrote {path}")
+    if args.save_kitti_submission:
+        print(f"wrote {len(result['per_image'])} submission PNGs to {args.save_kitti_submission}")
+    sys.stdout.flush()
+    return 0

@@ -49,6 +49,7 @@ DATASETS = {
     "kitti2015": ("kitti-2015", "KITTI 2015 stereo"),
     "kitti-mix": ("kitti-2012-2015", "KITTI 2012 + 2015 stereo"),
     "middlebury": ("middlebury-2014", "Middlebury 2014 stereo (MiddEval3)"),
+    "folder": ("custom-folder", "your own left/right/disparity folders (sg_stereo.data.load_folder)"),
 }
 
 #: metric key -> (model-index metric type, label)

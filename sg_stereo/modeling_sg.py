@@ -13,7 +13,7 @@ from transformers.utils import ModelOutput
 
 from .backbones import BackboneOutput, get_backbone_class
 from .configuration_sg import SGConfig
-from .ops import regress
+from .ops import regress, regress_moments
 from .sampling_gaussian import head_loss, l1_loss, valid_mask
 
 
@@ -185,6 +185,9 @@ class SGStereoModel(SGPreTrainedModel):
     min_input_size: int = 0
     training_only_modules: tuple[str, ...] = ()
     network_class: type[nn.Module] | None = None
+    #: which convolutions run channels-last in the optimised inference path (2: 2D, 3: 3D); measured
+    #: per backbone in ``benchmarks/inference_speed.py``
+    channels_last_dims: tuple[int, ...] = (2, 3)
 
     def __new__(cls, config: SGConfig | None = None, *args: Any, **kwargs: Any):
         if cls is SGStereoModel and isinstance(config, SGConfig):
@@ -265,6 +268,33 @@ class SGStereoModel(SGPreTrainedModel):
             head_probabilities=tuple(h.probability for h in heads),
             bin_values=heads[-1].bin_values,
         )
+
+    @torch.no_grad()
+    def disparity_and_uncertainty(self, left: torch.Tensor, right: torch.Tensor,
+                                  rows_per_chunk: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+        """Inference without the full-resolution distribution: ``(disparity, uncertainty)`` ``[B, H, W]``.
+
+        The disparity equals ``forward(left, right).disparity`` in eval mode and the uncertainty is the std
+        of ``forward(...).probability``; the final head is regressed in bands of ``rows_per_chunk`` rows
+        (:func:`sg_stereo.ops.regress_moments`), so memory stays at the size of one band.
+        """
+        if self.training:
+            raise RuntimeError("disparity_and_uncertainty is for eval mode: call model.eval() first")
+        self._check_inputs(left, right)
+        out: BackboneOutput = self.backbone(left, right)
+        cfg = self.config
+        disparity, std = regress_moments(out.logits[-1], tuple(left.shape[-2:]), cfg.interpolation, cfg.d_ext, rows_per_chunk)
+        own = (out.own_disparities or [None])[-1]
+        if out.refinements:
+            disparity = out.refinements[-1]
+        elif own is not None:
+            disparity = own
+        return disparity, std
+
+    def train(self, mode: bool = True):
+        if mode and getattr(self, "is_inference_optimized", False):
+            raise RuntimeError("this model was optimised for inference (BatchNorm folded): train the original model")
+        return super().train(mode)
 
     # ------------------------------------------------------------------------------------ helpers
     def num_inference_parameters(self) -> int:

@@ -81,12 +81,11 @@ def shifted_right(right: torch.Tensor, num_bins: int, shift0: int = 0) -> torch.
     """
     w = right.shape[-1]
     s_min, s_max = shift0, shift0 + num_bins - 1
-    pad_left, pad_right = max(s_max, 0), max(-s_min, 0)
-    padded = F.pad(right, (pad_left, pad_right))
-    windows = padded.unfold(-1, w, 1)  # [B, C, h, K, w]; window k = padded[..., k:k + w]
-    # shift s reads right column x - s = padded column x - s + pad_left: window k = pad_left - s.
-    index = pad_left - torch.arange(s_min, s_max + 1, device=right.device)
-    return windows.index_select(3, index).permute(0, 1, 3, 2, 4)
+    pad_left = max(s_max, 0)
+    padded = F.pad(right.contiguous(), (pad_left, max(-s_min, 0)))
+    # shift s reads right column x - s = padded column x - s + pad_left. One slice per shift: a pure
+    # gather that also exports to ONNX with a symbolic width (``unfold`` does not).
+    return torch.stack([padded[..., pad_left - s: pad_left - s + w] for s in range(s_min, s_max + 1)], dim=2)
 
 
 def column_mask(width: int, num_bins: int, shift0: int = 0, device=None) -> torch.Tensor:
@@ -105,7 +104,7 @@ def concat_volume(left: torch.Tensor, right: torch.Tensor, num_bins: int, shift0
     _check_pair(left, right)
     n = num_bins
     mask = column_mask(left.shape[-1], n, shift0, left.device).to(left.dtype)  # [N, 1, w]
-    lv = left.unsqueeze(2) * mask
+    lv = left.contiguous().unsqueeze(2) * mask
     rv = shifted_right(right, n, shift0)
     return torch.cat([lv, rv], dim=1)
 
@@ -119,6 +118,7 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, num_bins: int, num_group
     so that the ``[B, C, n, h, w]`` product never exceeds ``max_chunk_elements`` elements.
     """
     _check_pair(left, right)
+    left = left.contiguous()  # a channels-last input would make the broadcast product below slow
     b, c, h, w = left.shape
     if c % num_groups:
         raise ValueError(f"{c} feature channels cannot be split into {num_groups} groups")
@@ -231,3 +231,33 @@ def uncertainty(probability: torch.Tensor, bin_values: torch.Tensor) -> torch.Te
     mean = torch.sum(probability * v, dim=1, keepdim=True)
     var = torch.sum(probability * (v - mean) ** 2, dim=1)
     return var.clamp_min(0).sqrt()
+
+
+def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: str, d_ext: int,
+                    rows_per_chunk: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+    """The disparity and the std of :func:`regress`'s distribution, ``[B, H, W]`` each, computed in
+    bands of output rows so that the full-resolution distribution ``[B, bins, H, W]`` never exists.
+
+    Every band of ``4 k`` output rows is upsampled from its ``k`` quarter-resolution rows plus one halo
+    row on each side; the upsampling factor stays exactly 4, so the interpolation weights and neighbours
+    are those of the whole-image call (the halo's own output rows, where the band's clamping differs,
+    are dropped). Inference only (no log-probability, no distribution returned).
+
+    Args:
+        logits: ``[B, N, h, w]`` quarter-resolution logits with ``size == (4 h, 4 w)``.
+        rows_per_chunk: output rows per band (a multiple of 4).
+    """
+    h, w = logits.shape[-2:]
+    if tuple(size) != (4 * h, 4 * w):
+        raise ValueError(f"regress_moments needs size == 4 x the logits' size {(h, w)}, got {tuple(size)}")
+    k = max(1, rows_per_chunk // 4)
+    disparities, stds = [], []
+    for top in range(0, h, k):
+        lo, hi = max(top - 1, 0), min(top + k + 1, h)
+        band = upsample_logits(logits[:, :, lo:hi], (4 * (hi - lo), 4 * w), interpolation)
+        keep = band[:, :, 4 * (top - lo): 4 * (top - lo) + 4 * (min(top + k, h) - top)]
+        prob = F.softmax(keep, dim=1)
+        values = bin_disparities(logits.shape[1], d_ext, interpolation, device=prob.device, dtype=prob.dtype)
+        disparities.append(expectation(prob, values))
+        stds.append(uncertainty(prob, values))
+    return torch.cat(disparities, dim=1), torch.cat(stds, dim=1)

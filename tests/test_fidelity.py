@@ -142,6 +142,22 @@ def test_float64_igev_frozen_bn_training_matches_official(threads, fixtures):
 
 
 @pytest.mark.parametrize("name", backbone_params())
+def test_float64_optimized_inference_matches_official(name, fixtures):
+    """The optimised inference path (BatchNorm folded, channels-last, banded regression) is the same network."""
+    from sg_stereo.optimization import optimize_for_inference
+
+    fixture = fixtures(name)
+    model = optimize_for_inference(official_model(name))
+    with torch.no_grad():
+        disparity, uncertainty = model.disparity_and_uncertainty(fixture["left"], fixture["right"])
+    assert torch.isfinite(uncertainty).all()
+    diff = max_abs_diff(disparity, fixture["eval_out_0"])
+    assert diff < DISP_TOL64, f"{name}: optimised eval disparity off by {diff:.3g} px"
+    with pytest.raises(RuntimeError, match="optimised for inference"):
+        model.train()
+
+
+@pytest.mark.parametrize("name", backbone_params())
 def test_one_weight_change_is_detected(name, fixtures):
     """The float64 check is sharp: 1e-4 added to one BatchNorm bias channel fails it."""
     fixture = fixtures(name)

@@ -148,7 +148,7 @@ def test_odd_size_equals_padded_forward_cropped(gwc, pair, gwc_single):
 @pytest.mark.parametrize("mode", ["replicate", "zeros"])
 def test_kitti_size_375x1242(cheap, mode):
     left, right = rand_pair(375, 1242, seed=2)
-    res = StereoPredictor(cheap, padding_mode=mode).predict(left, right)
+    res = StereoPredictor(cheap, padding_mode=mode, optimize=False).predict(left, right)  # inspect the network input
     assert res.disparity.shape == (375, 1242)
     assert tuple(cheap.backbone.seen[0].shape) == (1, 3, 384, 1248)
     disp, std = reference_forward(cheap, left, right, mode)
@@ -160,7 +160,7 @@ def test_min_input_size_padding(cheap, monkeypatch):
     # the minimum input size is a property of the config (SGConfig.min_input_size)
     monkeypatch.setattr(type(cheap.config), "min_input_size", property(lambda self: 40), raising=False)
     assert StereoImageProcessor.from_model(cheap).min_input_size == 40
-    predictor = StereoPredictor(cheap)
+    predictor = StereoPredictor(cheap, optimize=False)  # inspect the network input
     assert predictor.padded_size(33, 50) == (48, 64)
     assert predictor.padded_size(20, 20) == (48, 48)
     res = predictor.predict(*rand_pair(20, 20, 3))
@@ -170,7 +170,7 @@ def test_min_input_size_padding(cheap, monkeypatch):
 
 def test_padding_is_top_right_and_normalised(cheap):
     left, right = rand_pair(30, 40, 4)
-    StereoPredictor(cheap, padding_mode="zeros").predict(left, right)
+    StereoPredictor(cheap, padding_mode="zeros", optimize=False).predict(left, right)
     seen = cheap.backbone.seen[0][0]
     assert seen.shape == (3, 32, 48)
     expected = (torch.from_numpy(left).permute(2, 0, 1).float() / 255.0 - MEAN[0]) / STD[0]
@@ -186,7 +186,7 @@ def test_igev_style_normalisation_passes_raw_pixels():
     assert model.config.normalization == "0-255"
     assert model.config.input_multiple == 32
     left, right = rand_pair(32, 64, 5)
-    StereoPredictor(model).predict(left, right)
+    StereoPredictor(model, optimize=False).predict(left, right)
     seen = model.backbone.seen[0][0]
     torch.testing.assert_close(seen, torch.from_numpy(left).permute(2, 0, 1).float())
     assert seen.max() > 1
@@ -428,7 +428,9 @@ def _load_script(name: str):
 def test_predict_script_single_and_folder(gwc_dir, pair, gwc_single, tmp_path, capsys):
     from sg_stereo.data.formats import read_kitti_disparity, read_pfm
 
-    script = _load_script("predict")
+    from sg_stereo.inference import cli as script
+
+    assert _load_script("predict").main is script.main  # scripts/predict.py is a thin wrapper
     lp, rp = tmp_path / "scene.png", tmp_path / "scene_right.png"
     cv2.imwrite(str(lp), pair[0][:, :, ::-1])
     cv2.imwrite(str(rp), pair[1][:, :, ::-1])
@@ -464,9 +466,11 @@ def test_predict_script_single_and_folder(gwc_dir, pair, gwc_single, tmp_path, c
 
     cv2.imwrite(str(ld / "c.png"), pair[0][:, :, ::-1])
     with pytest.raises(SystemExit, match=r"no right image for 1 left image.*c\.png"):
-        script.main([str(ld), str(rd), "--model", str(gwc_dir)])
-    with pytest.raises(SystemExit, match="both be files or both be folders"):
-        script.main([str(lp), str(rd), "--model", str(gwc_dir)])
+        script.run_predict([str(ld), str(rd), "--model", str(gwc_dir)])
+    capsys.readouterr()
+    assert script.main([str(lp), str(rd), "--model", str(gwc_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "both be files or both be folders" in err[0]
 
 
 # ------------------------------------------------------------------------------ every backbone
@@ -516,3 +520,34 @@ def test_every_backbone_runs_in_bfloat16(backbone, extra):
     assert res.disparity.shape == (27, 45)
     assert np.isfinite(res.disparity).all()
     assert np.isfinite(res.uncertainty).all()
+
+
+@pytest.mark.parametrize("backbone, extra", SMALL_CONFIGS)
+def test_optimized_predictor_equals_the_plain_forward(backbone, extra):
+    """The default (optimised: BatchNorm folded, channels-last, banded regression) gives the plain
+    forward's disparity and uncertainty up to float rounding, and follows later weight changes."""
+    torch.manual_seed(0)
+    model = SGStereoModel(SGConfig(backbone=backbone, **extra)).eval()
+    for bn in model.modules():  # non-trivial statistics, so that folding changes the arithmetic
+        if isinstance(bn, (nn.BatchNorm2d, nn.BatchNorm3d)):
+            bn.running_mean.uniform_(-0.1, 0.1)
+            bn.running_var.uniform_(0.5, 1.5)
+    left, right = rand_pair(27, 45, seed=4)
+    fast, plain = StereoPredictor(model), StereoPredictor(model, optimize=False)
+    a, b = fast(left, right), plain(left, right)
+    np.testing.assert_allclose(a.disparity, b.disparity, atol=1e-3, rtol=0)
+    np.testing.assert_allclose(a.uncertainty, b.uncertainty, atol=1e-3, rtol=0)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.mul_(0.5)  # e.g. an optimiser step between two evaluations
+    np.testing.assert_allclose(fast(left, right).disparity, plain(left, right).disparity, atol=1e-3, rtol=0)
+
+
+def test_auto_dtype_picks_bf16_only_where_it_is_fast():
+    from sg_stereo.optimization import cpu_has_native_bf16
+
+    model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=16)).eval()
+    predictor = StereoPredictor(model, dtype="auto")
+    assert predictor.dtype == (torch.bfloat16 if cpu_has_native_bf16() else torch.float32)
+    res = predictor(*rand_pair(20, 30, seed=1))
+    assert np.isfinite(res.disparity).all()

@@ -716,3 +716,4 @@ class IGEVModel(SGStereoModel):
     normalization = "0-255"
     training_only_modules = ("spx", "spx_2", "spx_4")
     network_class = IGEVBackbone
+    channels_last_dims = ()  # its GRUs' small 2D convolutions gain nothing from it (measured)

@@ -12,6 +12,7 @@ from .formats import StereoDataError
 from .loaders import (
     SampleTransform,
     StereoDecoder,
+    load_folder,
     load_kitti,
     load_middlebury,
     load_sceneflow,
@@ -21,7 +22,7 @@ PathLike = Union[str, os.PathLike]
 
 __all__ = ["DATASET_NAMES", "build_dataset"]
 
-DATASET_NAMES = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "kitti-mix", "middlebury")
+DATASET_NAMES = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "kitti-mix", "middlebury", "folder")
 
 _KITTI_DIRS = {
     2012: ("kitti2012", "KITTI2012", "2012", "kitti_2012", "KITTI_2012", "data_stereo_flow"),
@@ -60,13 +61,15 @@ def build_dataset(
         name: ``"synthetic"`` (a folder written by :func:`generate_synthetic_sceneflow`, read with
             ``load_sceneflow``), ``"sceneflow"``, ``"kitti2012"``, ``"kitti2015"``, ``"kitti-mix"``
             (2012 + 2015 concatenated, 2012 first; ``root`` is a pair of roots or a folder holding
-            ``kitti2012``/``kitti2015``-like subfolders; ``obj_map`` is dropped) or ``"middlebury"``.
+            ``kitti2012``/``kitti2015``-like subfolders; ``obj_map`` is dropped), ``"middlebury"`` or
+            ``"folder"`` (your own ``left/``, ``right/``, ``disparity/`` folders, see :func:`load_folder`).
         root: the dataset root.
         split: SceneFlow/synthetic ``"train"`` or ``"test"`` (``"val"`` is an alias of ``"test"``);
-            KITTI ``"train"``, ``"val"``, ``"trainval"``, ``"test"``; Middlebury ``"train"``/``"test"``.
+            KITTI ``"train"``, ``"val"``, ``"trainval"``, ``"test"``; Middlebury ``"train"``/``"test"``;
+            folder ``"train"``, ``"val"``, ``"all"``.
         transform: per-sample transform, e.g. a :class:`StereoTransform` (its ``sparse`` is set for
             KITTI) or :class:`EvalTransform`; None yields uint8 images.
-        max_disp: SceneFlow/synthetic: ``valid`` requires ``disparity < max_disp``. For KITTI and
+        max_disp: SceneFlow/synthetic/folder: ``valid`` requires ``disparity < max_disp``. For KITTI and
             Middlebury the dataset's own mask is used unless ``max_disp`` is passed in ``kwargs``
             as ``kitti_max_disp`` / ``middlebury_max_disp``.
         **kwargs: passed to the loader (e.g. ``pass_``, ``subsets``, ``list_file``, ``mask``,
@@ -96,4 +99,6 @@ def build_dataset(
     if key == "middlebury":
         mmax = kwargs.pop("middlebury_max_disp", None)
         return load_middlebury(root, split, max_disp=mmax, transform=transform, **kwargs)
+    if key == "folder":
+        return load_folder(root, split, max_disp=max_disp, transform=transform, **kwargs)
     raise ValueError(f"unknown dataset {name!r}; expected one of {DATASET_NAMES}")

@@ -34,11 +34,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional, Sequence, Union
 
+import cv2
 import datasets
 import numpy as np
 import torch
 
-from .formats import StereoDataError, image_size, read_image, read_mask, read_pfm
+from .formats import StereoDataError, _imread, image_size, read_image, read_mask, read_pfm
 from .formats import read_kitti_disparity, read_kitti_obj_map, read_middlebury_disparity
 
 logger = logging.getLogger(__name__)
@@ -54,6 +55,7 @@ __all__ = [
     "load_sceneflow",
     "load_kitti",
     "load_middlebury",
+    "load_folder",
     "with_sample_transform",
     "get_decoder",
 ]
@@ -83,6 +85,36 @@ _KITTI_NAME = re.compile(r"^(\d{6})_10\.png$")
 # ============================================================================================
 # Decoding
 # ============================================================================================
+DISPARITY_FORMATS = ("pfm", "kitti", "middlebury", "folder")
+
+
+def read_folder_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """A disparity map of :func:`load_folder`, by suffix: ``.pfm``; ``.png`` (16-bit, ``value / 256``,
+    0 = invalid); ``.tif``/``.tiff`` (float, read with ``cv2.IMREAD_UNCHANGED``); ``.npy`` (``[H, W]``).
+
+    Returns ``(disparity, valid)``: float32 with non-finite values set to 0, and ``finite & > 0``.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix == ".png":
+        return read_kitti_disparity(path)
+    if suffix == ".pfm":
+        disp = read_pfm(path)
+    elif suffix in (".tif", ".tiff"):
+        disp = _imread(path, cv2.IMREAD_UNCHANGED)
+    elif suffix == ".npy":
+        try:
+            disp = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as error:
+            raise StereoDataError(f"{path}: could not read the .npy array ({error})") from None
+    else:
+        raise StereoDataError(f"{path}: unsupported disparity file, expected {', '.join(FOLDER_DISPARITY_SUFFIXES)}")
+    if disp.ndim == 3:  # a multi-channel map: the first channel
+        disp = disp[:, :, 0]
+    if disp.ndim != 2 or not np.issubdtype(disp.dtype, np.number):
+        raise StereoDataError(f"{path}: expected a one-channel [H, W] disparity map, got {disp.dtype} {disp.shape}")
+    disp = disp.astype(np.float32, copy=False)
+    finite = np.isfinite(disp)
+    return np.where(finite, disp, 0.0).astype(np.float32), finite & (disp > 0)
 def _hwc_to_chw(img: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))
 
@@ -92,8 +124,8 @@ class StereoDecoder:
     """Batch transform for ``Dataset.with_transform`` that turns path rows into samples.
 
     Args:
-        disparity_format: ``"pfm"`` (SceneFlow), ``"kitti"`` (16-bit PNG) or ``"middlebury"``
-            (PFM with inf = invalid).
+        disparity_format: ``"pfm"`` (SceneFlow), ``"kitti"`` (16-bit PNG), ``"middlebury"``
+            (PFM with inf = invalid) or ``"folder"`` (by suffix: see :func:`read_folder_disparity`).
         max_disp: if set, ``valid`` also requires ``disparity < max_disp``; ``valid`` always requires
             a finite ``disparity > 0``. The ``disparity`` tensor keeps the raw values (only non-finite
             values are replaced by 0).
@@ -110,8 +142,8 @@ class StereoDecoder:
     transform: Optional[SampleTransform] = None
 
     def __post_init__(self) -> None:
-        if self.disparity_format not in ("pfm", "kitti", "middlebury"):
-            raise ValueError(f"disparity_format must be 'pfm', 'kitti' or 'middlebury', got {self.disparity_format!r}")
+        if self.disparity_format not in DISPARITY_FORMATS:
+            raise ValueError(f"disparity_format must be one of {DISPARITY_FORMATS}, got {self.disparity_format!r}")
         # Late import: transforms does not depend on loaders.
         from .transforms import StereoTransform
 
@@ -124,6 +156,8 @@ class StereoDecoder:
             disp, valid = read_kitti_disparity(path)
         elif self.disparity_format == "middlebury":
             disp, valid = read_middlebury_disparity(path)
+        elif self.disparity_format == "folder":
+            disp, valid = read_folder_disparity(path)
         else:
             disp = read_pfm(path)
             if disp.ndim == 3:  # some tools write disparity as a 3-channel PF
@@ -173,6 +207,11 @@ class StereoDecoder:
                 noc_disp, noc_valid = self._read_disparity(noc_path)
                 check(noc_path, noc_disp, "non-occluded disparity")
                 sample["valid_noc"] = noc_valid
+        valid_path = row.get("valid_mask")
+        if valid_path and "valid" in sample:
+            mask = read_mask(valid_path)
+            check(valid_path, mask, "validity mask")
+            sample["valid"] = sample["valid"] & (mask != 0)
         mask_path = row.get("mask_noc")
         if mask_path:
             mask = read_mask(mask_path)
@@ -250,16 +289,27 @@ def _finish(
     return ds.with_transform(StereoDecoder(disparity_format, max_disp, sparse, transform))
 
 
+def _file_size(path: PathLike) -> tuple[int, int]:
+    """``(height, width)`` of an image, PFM or ``.npy`` map (``.npy``: from its header)."""
+    if str(path).lower().endswith(".npy"):
+        try:
+            shape = np.load(path, mmap_mode="r", allow_pickle=False).shape
+        except (OSError, ValueError) as error:
+            raise StereoDataError(f"{path}: could not read the .npy array ({error})") from None
+        return int(shape[0]), int(shape[1]) if len(shape) > 1 else 1
+    return image_size(path)
+
+
 def _verify_sizes(rows: dict[str, list]) -> None:
     """Check from the file headers that every file of a row has the left image's size."""
-    keys = [k for k in ("right", "disparity", "disparity_noc", "obj_map", "mask_noc") if k in rows]
+    keys = [k for k in ("right", "disparity", "disparity_noc", "obj_map", "mask_noc", "valid_mask") if k in rows]
     for i, left in enumerate(rows["left"]):
         size = image_size(left)
         for k in keys:
             path = rows[k][i]
             if not path:
                 continue
-            other = image_size(path)
+            other = _file_size(path)
             if other != size:
                 raise StereoDataError(
                     f"{path}: {k} is {other[1]}x{other[0]}, expected {size[1]}x{size[0]} like the "
@@ -653,3 +703,119 @@ def load_middlebury(
     if verify:
         _verify_sizes(rows)
     return _finish(rows, "middlebury", max_disp, False, transform, f"{scenes_root} (Middlebury)")
+
+
+# ============================================================================================
+# Your own folders
+# ============================================================================================
+FOLDER_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".tif", ".tiff", ".webp")
+FOLDER_DISPARITY_SUFFIXES = (".pfm", ".png", ".tif", ".tiff", ".npy")
+FOLDER_SPLITS = ("train", "val", "all")
+
+
+def _stems(folder: Path, suffixes: Sequence[str], what: str) -> dict[str, Path]:
+    """``{stem: path}`` of the files of ``folder`` with one of ``suffixes``; two files of one stem: an error."""
+    found: dict[str, Path] = {}
+    for p in sorted(folder.iterdir()):
+        if not p.is_file() or p.suffix.lower() not in suffixes or p.name.startswith("."):
+            continue
+        if p.stem in found:
+            raise StereoDataError(f"{found[p.stem]} and {p}: two {what} files for the stem {p.stem!r}; keep one")
+        found[p.stem] = p
+    return found
+
+
+def _unpaired(have: dict[str, Path], other: dict[str, Path], other_dir: Path, what: str) -> None:
+    """Every stem of ``have`` must be in ``other``; else a :class:`StereoDataError` naming the first file."""
+    missing = sorted(set(have) - set(other))
+    if missing:
+        more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+        raise StereoDataError(f"{have[missing[0]]}: no {what} with the stem {missing[0]!r} in {other_dir} "
+                              f"(files are matched by stem){more}")
+
+
+def _split_stems(root: Path, split: str, stems: Sequence[str]) -> list[str]:
+    """The stems of ``split``: ``root/splits/{split}.txt`` when it exists (one stem per line, ``#`` comments);
+    ``train`` without a list: every stem not in ``splits/val.txt``; ``all``: every stem."""
+    if split not in FOLDER_SPLITS:
+        raise ValueError(f"split must be one of {FOLDER_SPLITS} for a folder dataset, got {split!r}")
+
+    def read_list(path: Path) -> list[str]:
+        names = [line.split("#")[0].strip() for line in path.read_text().splitlines()]
+        names = [Path(n).stem if Path(n).suffix.lower() in FOLDER_IMAGE_SUFFIXES else n for n in names if n]
+        unknown = [n for n in names if n not in set(stems)]
+        if unknown:
+            raise StereoDataError(f"{path}: {unknown[0]!r} is not a stem of {root / 'left'}"
+                                  + (f" (and {len(unknown) - 1} more)" if len(unknown) > 1 else ""))
+        if not names:
+            raise StereoDataError(f"{path}: empty split list")
+        return sorted(set(names))
+
+    lists = root / "splits"
+    if split == "all":
+        return list(stems)
+    if (lists / f"{split}.txt").is_file():
+        return read_list(lists / f"{split}.txt")
+    if split == "val":
+        raise StereoDataError(f"{lists / 'val.txt'}: missing; list the held-out stems there (one per line), or "
+                              "train with --eval-split none")
+    held_out = set(read_list(lists / "val.txt")) if (lists / "val.txt").is_file() else set()
+    return [s for s in stems if s not in held_out]
+
+
+def load_folder(root: PathLike, split: str = "train", *, max_disp: Optional[float] = None, sparse: Optional[bool] = None,
+                transform: Optional[SampleTransform] = None, verify: bool = True) -> datasets.Dataset:
+    """Your own stereo pairs, matched by file stem::
+
+        root/left/NAME.png         any image OpenCV reads (.png, .jpg, .bmp, .tif, .webp, ...)
+        root/right/NAME.png
+        root/disparity/NAME.pfm    or NAME.png (16-bit, value / 256, 0 = invalid), NAME.tif / NAME.tiff
+                                   (float, read with cv2.IMREAD_UNCHANGED) or NAME.npy ([H, W] array)
+        root/valid/NAME.png        optional validity masks (nonzero = valid)
+        root/splits/train.txt      optional lists of stems (one per line) of the "train" / "val" splits
+        root/splits/val.txt
+
+    Args:
+        root: the folder.
+        split: ``"train"`` (``splits/train.txt`` if it exists, else every pair not in ``splits/val.txt``),
+            ``"val"`` (``splits/val.txt``, required) or ``"all"``.
+        max_disp: if set, ``valid`` also requires ``disparity < max_disp``.
+        transform: optional per-sample transform (see :class:`StereoDecoder`).
+        sparse: the ground truth is sparse (default: when any disparity is a PNG or masks are given).
+        verify: check every file's size against its left image at load time (reads headers).
+
+    Pairing is strict: a left image without a right one (or the reverse), a missing disparity, two files
+    of one stem in a folder, a mask or disparity without a left image and size mismatches raise
+    :class:`StereoDataError` naming the file.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise StereoDataError(f"{root}: folder dataset root does not exist (expected left/, right/, disparity/)")
+    dirs = {k: root / k for k in ("left", "right", "disparity", "valid")}
+    for key in ("left", "right", "disparity"):
+        if not dirs[key].is_dir():
+            raise StereoDataError(f"{dirs[key]}: missing folder (a folder dataset holds left/, right/ and disparity/)")
+    lefts = _stems(dirs["left"], FOLDER_IMAGE_SUFFIXES, "left image")
+    if not lefts:
+        raise StereoDataError(f"{dirs['left']}: no images ({', '.join(FOLDER_IMAGE_SUFFIXES)})")
+    rights = _stems(dirs["right"], FOLDER_IMAGE_SUFFIXES, "right image")
+    disps = _stems(dirs["disparity"], FOLDER_DISPARITY_SUFFIXES, "disparity")
+    _unpaired(lefts, rights, dirs["right"], "right image")
+    _unpaired(rights, lefts, dirs["left"], "left image")
+    _unpaired(lefts, disps, dirs["disparity"], "disparity")
+    _unpaired(disps, lefts, dirs["left"], "left image")
+    masks: dict[str, Path] = {}
+    if dirs["valid"].is_dir():
+        masks = _stems(dirs["valid"], (".png",), "validity mask")
+        _unpaired(lefts, masks, dirs["valid"], "validity mask")
+        _unpaired(masks, lefts, dirs["left"], "left image")
+    stems = _split_stems(root, split, sorted(lefts))
+    rows: dict[str, list] = {"name": list(stems), "left": [str(lefts[s]) for s in stems],
+                             "right": [str(rights[s]) for s in stems], "disparity": [str(disps[s]) for s in stems]}
+    if masks:
+        rows["valid_mask"] = [str(masks[s]) for s in stems]
+    if verify:
+        _verify_sizes(rows)
+    if sparse is None:
+        sparse = bool(masks) or any(p.lower().endswith(".png") for p in rows["disparity"])
+    return _finish(rows, "folder", max_disp, sparse, transform, f"{root} (folder {split})")

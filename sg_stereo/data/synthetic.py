@@ -453,3 +453,59 @@ def generate_synthetic_sceneflow(
     }
     (out / "synthetic_sceneflow.json").write_text(json.dumps(meta, indent=2) + "\n")
     return {"root": str(out), **meta}
+
+
+# ============================================================================================
+# Command line: sg-stereo make-synthetic / scripts/make_synthetic.py
+# ============================================================================================
+CLI_DOC = """Write a synthetic SceneFlow-layout stereo dataset.
+
+    sg-stereo make-synthetic data/synthetic --num 200 --height 256 --width 512 --max-disp 192
+
+The output is read by ``sg_stereo.data.load_sceneflow(OUT, "train" | "test")``, by
+``build_dataset("synthetic", OUT, split)`` and by ``sg-stereo train --dataset synthetic --data-root OUT``.
+"""
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """``sg-stereo make-synthetic`` / ``scripts/make_synthetic.py``: 0 on success, 2 (one ``error:`` line) on a
+    bad argument or an output folder that already holds pairs."""
+    import argparse
+
+    from ..cli import ArgumentParser, _prog, fail
+
+    summary, epilog = CLI_DOC.split("\n\n", 1)
+    p = ArgumentParser(prog=_prog("make-synthetic"), description=summary, epilog=epilog,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out", help="output folder (root of the SceneFlow-style tree)")
+    p.add_argument("--num", type=int, required=True, help="total number of pairs (train + test)")
+    p.add_argument("--height", type=int, default=256)
+    p.add_argument("--width", type=int, default=512)
+    p.add_argument("--max-disp", type=float, default=192)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--test-fraction", type=float, default=0.1, help="share of pairs written to TEST")
+    p.add_argument("--num-test", type=int, default=None, help="explicit number of TEST pairs")
+    p.add_argument("--right-disparity", action="store_true", help="also write right-view disparities")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing FlyingThings3D folder")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    for name in ("num", "height", "width"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be at least 1, got {getattr(args, name)}")
+    if not (args.max_disp > 0 and math.isfinite(args.max_disp)):
+        p.error(f"--max-disp must be a positive number, got {args.max_disp:g}")
+    if not 0 <= args.test_fraction <= 1:
+        p.error(f"--test-fraction must be in [0, 1], got {args.test_fraction:g}")
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        p.error(f"OUT {args.out} exists and is not a folder")
+    try:
+        meta = generate_synthetic_sceneflow(
+            args.out, args.num, height=args.height, width=args.width, max_disp=args.max_disp,
+            seed=args.seed, test_fraction=args.test_fraction, num_test=args.num_test,
+            write_right_disparity=args.right_disparity, overwrite=args.overwrite,
+            progress=False if args.no_progress else None,
+        )
+    except (ValueError, FileExistsError) as error:
+        return fail(error)
+    print(f"wrote {meta['train']} train + {meta['test']} test pairs ({args.height}x{args.width}) to {args.out}")
+    return 0

@@ -22,12 +22,18 @@ in order). The package is split by concern:
 * :mod:`~sg_stereo.inference.visualize`: :func:`colorize`, :func:`disparity_to_depth` and
   :class:`PredictionResult` (``depth = focal_length * baseline / disparity``, ``inf`` where
   ``disparity <= 0``);
-* :mod:`~sg_stereo.inference.predictor`: :class:`StereoPredictor` and :func:`predict`.
+* :mod:`~sg_stereo.inference.predictor`: :class:`StereoPredictor` and :func:`predict`
+  (``backend="onnxruntime"`` runs a file of :func:`sg_stereo.export.to_onnx`, see
+  :mod:`~sg_stereo.inference.onnx_backend`);
+* :mod:`~sg_stereo.inference.pointcloud`: :meth:`PredictionResult.point_cloud`, PLY files
+  (:func:`write_ply` / :func:`read_ply`) and Middlebury ``calib.txt`` (:func:`read_middlebury_calib`);
+* :mod:`~sg_stereo.inference.cli`: ``sg-stereo predict`` (``scripts/predict.py``).
 """
 
 from ..image_processing import PADDING_MODES, StereoImageProcessor
 from .images import VALUE_RANGES, ImageInput, is_batch, load_image, load_pair
-from .predictor import StereoPredictor, predict
+from .pointcloud import PointCloud, StereoCalibration, read_middlebury_calib, read_ply, write_ply
+from .predictor import BACKENDS, StereoPredictor, predict
 from .visualize import (
     COLORMAPS,
     OutputOptions,
@@ -37,12 +43,15 @@ from .visualize import (
 )
 
 __all__ = [
+    "BACKENDS",
     "COLORMAPS",
     "PADDING_MODES",
     "VALUE_RANGES",
     "ImageInput",
     "OutputOptions",
+    "PointCloud",
     "PredictionResult",
+    "StereoCalibration",
     "StereoImageProcessor",
     "StereoPredictor",
     "colorize",
@@ -51,4 +60,7 @@ __all__ = [
     "load_image",
     "load_pair",
     "predict",
+    "read_middlebury_calib",
+    "read_ply",
+    "write_ply",
 ]

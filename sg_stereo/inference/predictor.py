@@ -16,11 +16,15 @@ import torch
 
 from ..image_processing import Padding, StereoImageProcessor
 from ..modeling_sg import SGStereoModel
+from ..optimization import auto_dtype, optimize_for_inference
 from ..ops import uncertainty as distribution_std
 from .images import ImageInput, check_value_range, load_pair, split_images
 from .visualize import OutputOptions, PredictionResult, make_prediction_result
 
-__all__ = ["StereoPredictor", "predict"]
+__all__ = ["BACKENDS", "StereoPredictor", "predict"]
+
+#: ``backend=`` of :class:`StereoPredictor`: the PyTorch model, or an exported ``.onnx`` file in ONNX Runtime.
+BACKENDS = ("torch", "onnxruntime")
 
 
 def _check_batch_size(batch_size: Any) -> int:
@@ -58,10 +62,19 @@ class StereoPredictor:
         device: where to run (default: the model's device for a model object; ``cuda`` if available,
             else ``cpu``, for a directory). A model object is moved there (``Module.to`` is in place).
         dtype: run the network in this dtype (e.g. ``torch.float16`` / ``torch.bfloat16`` on a GPU, or
-            the string ``"float16"``); default: the model's dtype (float32 when loading). A model object
-            is converted in place. Outputs are always float32 numpy.
+            the string ``"float16"``); ``"auto"``: bfloat16 where it is fast (a CUDA device, a CPU with
+            native bf16), else float32 (:func:`sg_stereo.optimization.auto_dtype`); default: the model's
+            dtype (float32 when loading). A model object is converted in place. Outputs are always float32 numpy.
+        optimize: run an inference-optimised copy of the model (BatchNorm folded, channels-last, the
+            regression in bands of rows; :mod:`sg_stereo.optimization`): the same disparities up to float
+            rounding, less time and memory. The copy is rebuilt when the model's weights change.
         batch_size: how many pairs of one size go through the network together when lists are given.
         padding_mode: ``"replicate"`` (default) or ``"zeros"`` -- see :mod:`sg_stereo.image_processing`.
+        backend: ``"torch"`` (default) or ``"onnxruntime"``: then ``model`` is a ``.onnx`` file written by
+            :func:`sg_stereo.export.to_onnx` (or an :class:`~sg_stereo.inference.onnx_backend.OnnxStereoModel`),
+            run by ONNX Runtime on ``device`` ``"cpu"`` (default) or ``"cuda"``; ``dtype`` must be float32. The
+            images are prepared exactly as for PyTorch, from the config stored in the file; a static-size
+            export only takes images that pad to its size (else a ``ValueError`` names both sizes).
 
     ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
     config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
@@ -75,8 +88,29 @@ class StereoPredictor:
         dtype: torch.dtype | str | None = None,
         batch_size: int = 1,
         padding_mode: str = "replicate",
+        backend: str = "torch",
+        optimize: bool = True,
     ) -> None:
-        dtype = _resolve_dtype(dtype)
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
+        self.optimize = bool(optimize)
+        self._optimized: tuple[tuple, SGStereoModel] | None = None
+        auto = dtype == "auto"
+        dtype = None if auto else _resolve_dtype(dtype)
+        self.batch_size = _check_batch_size(batch_size)
+        if backend == "onnxruntime":
+            from .onnx_backend import OnnxStereoModel
+
+            if dtype not in (None, torch.float32):
+                raise ValueError(f"backend='onnxruntime' runs the exported float32 graph, got dtype={dtype}")
+            if not isinstance(model, OnnxStereoModel):
+                if not isinstance(model, (str, os.PathLike)):
+                    raise TypeError(f"backend='onnxruntime' needs the path of an exported .onnx file, got {type(model).__name__}")
+                model = OnnxStereoModel(model, device=None if device is None else str(device))
+            self.processor = StereoImageProcessor(model.normalization, model.input_multiple, model.min_input_size, padding_mode)
+            self.model = model
+            return
         if isinstance(model, (str, os.PathLike)):
             model = SGStereoModel.from_pretrained(model)
             if device is None:
@@ -85,9 +119,10 @@ class StereoPredictor:
             raise TypeError(f"model must be an SGStereoModel or a save_pretrained directory, got {type(model).__name__}")
         if device is not None:
             model.to(torch.device(device))
+        if auto:
+            dtype = auto_dtype(next(model.parameters()).device)
         if dtype is not None:
             model.to(dtype)
-        self.batch_size = _check_batch_size(batch_size)
         self.processor = StereoImageProcessor.from_model(model, padding_mode=padding_mode)
         self.model = model
 
@@ -98,10 +133,15 @@ class StereoPredictor:
 
     @property
     def device(self) -> torch.device:
+        """Where the inputs are prepared: the model's device (the CPU for ONNX Runtime, which copies them)."""
+        if self.backend == "onnxruntime":
+            return torch.device("cpu")
         return next(self.model.parameters()).device
 
     @property
     def dtype(self) -> torch.dtype:
+        if self.backend == "onnxruntime":
+            return torch.float32
         return next(self.model.parameters()).dtype
 
     @property
@@ -125,6 +165,15 @@ class StereoPredictor:
     def forward(self, left: torch.Tensor, right: torch.Tensor, padding: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
         """The network on prepared inputs (``processor.preprocess``): ``(disparity, uncertainty)``,
         float32 ``[B, H, W]`` on the CPU, the padding cropped."""
+        if self.backend == "onnxruntime":
+            disp, unc = self.model(left.numpy(), right.numpy())
+            return (self.processor.postprocess(torch.from_numpy(disp), padding),
+                    self.processor.postprocess(torch.from_numpy(unc), padding))
+        if self.optimize:
+            with torch.inference_mode():
+                disp, unc = self._optimized_model().disparity_and_uncertainty(left, right)
+                return (self.processor.postprocess(disp, padding).float().cpu(),
+                        self.processor.postprocess(unc, padding).float().cpu())
         model = self.model
         was_training = model.training
         model.eval()
@@ -142,6 +191,15 @@ class StereoPredictor:
             if was_training:
                 model.train()
 
+    def _optimized_model(self) -> SGStereoModel:
+        """The inference-optimised copy of ``self.model``, rebuilt when a weight, buffer, dtype or device
+        changed (parameter versions count in-place updates such as optimiser steps)."""
+        tensors = list(self.model.parameters()) + list(self.model.buffers())
+        key = tuple((id(t), t._version, t.dtype, t.device) for t in tensors)
+        if self._optimized is None or self._optimized[0] != key:
+            self._optimized = (key, optimize_for_inference(self.model))
+        return self._optimized[1]
+
     def infer(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the network on a batch of same-size pairs.
 
@@ -151,6 +209,8 @@ class StereoPredictor:
         Returns:
             ``(disparity, uncertainty)``, float32 ``[B, H, W]`` on the CPU, cropped to ``H x W``.
         """
+        if self.backend == "onnxruntime":
+            self.model.check_size(*self.padded_size(*left.shape[-2:]), image_size=tuple(left.shape[-2:]))
         with torch.inference_mode():
             lx, rx, padding = self.processor.preprocess(left, right, device=self.device, dtype=self.dtype)
         return self.forward(lx, rx, padding)
@@ -163,10 +223,11 @@ class StereoPredictor:
         baseline: float | None = None,
         colormap: str = "turbo",
         color_range: tuple[float, float] | None = None,
+        left_image: torch.Tensor | np.ndarray | None = None,
     ) -> PredictionResult:
-        """Numpy outputs, colour map and depth for one pair (``[H, W]`` maps)."""
+        """Numpy outputs, colour map and depth for one pair (``[H, W]`` maps; ``left_image`` 0..255)."""
         options = OutputOptions.create(focal_length, baseline, colormap, color_range)
-        return make_prediction_result(disparity, uncertainty, options)
+        return make_prediction_result(disparity, uncertainty, options, left_image)
 
     # ---------------------------------------------------------------------------------- public
     def predict(
@@ -216,8 +277,8 @@ class StereoPredictor:
             lb = torch.stack([lt for _, lt, _ in batch]).to(self.device)
             rb = torch.stack([rt for _, _, rt in batch]).to(self.device)
             disp, unc = self.infer(lb, rb)
-            for k, (i, _, _) in enumerate(batch):
-                results.append(make_prediction_result(disp[k], unc[k], per_pair[i]))
+            for k, (i, lt, _) in enumerate(batch):
+                results.append(make_prediction_result(disp[k], unc[k], per_pair[i], lt))
             batch.clear()
 
         for i in range(n):
@@ -231,6 +292,9 @@ class StereoPredictor:
     __call__ = predict
 
     def __repr__(self) -> str:
+        if self.backend == "onnxruntime":
+            return (f"StereoPredictor(backend='onnxruntime', model={self.model!r}, batch_size={self.batch_size}, "
+                    f"padding_mode={self.padding_mode!r})")
         return (
             f"StereoPredictor(backbone={self.config.backbone!r}, device={self.device}, dtype={self.dtype}, "
             f"batch_size={self.batch_size}, padding_mode={self.padding_mode!r})"
@@ -245,10 +309,10 @@ def predict(
     device: str | torch.device | None = None,
     dtype: torch.dtype | str | None = None,
     batch_size: int = 1,
-    padding_mode: str = "replicate",
+    padding_mode: str = "replicate", backend: str = "torch", optimize: bool = True,
     **options: Any,
 ) -> PredictionResult | list[PredictionResult]:
-    """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode).predict(left, right, **options)``.
+    """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize).predict(left, right, **options)``.
 
     ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``
     (see :meth:`StereoPredictor.predict`). For many calls, build a :class:`StereoPredictor` once
@@ -256,5 +320,6 @@ def predict(
     """
     if model is None:
         raise TypeError("predict() needs model=: an SGStereoModel or a save_pretrained directory")
-    predictor = StereoPredictor(model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode)
+    predictor = StereoPredictor(model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode,
+                                backend=backend, optimize=optimize)
     return predictor.predict(left, right, **options)

@@ -53,12 +53,29 @@ class PredictionResult:
         colored: ``uint8 [H, W, 3]`` RGB visualisation of ``disparity`` (see :func:`colorize`).
         depth: ``float32 [H, W]`` ``focal_length * baseline / disparity`` (``inf`` where
             ``disparity <= 0``), or ``None`` when ``focal_length`` / ``baseline`` were not given.
+        left_image: ``uint8 [H, W, 3]`` RGB left image the prediction was made for (the colours of
+            :meth:`point_cloud`), or ``None`` when the result was built without it.
     """
 
     disparity: np.ndarray
     uncertainty: np.ndarray
     colored: np.ndarray
     depth: np.ndarray | None = None
+    left_image: np.ndarray | None = None
+
+    def point_cloud(self, fx: float, fy: float, cx: float, cy: float, baseline: float, doffs: float = 0.0,
+                    max_depth: float | None = None):
+        """The left view's 3D points: a :class:`~sg_stereo.inference.pointcloud.PointCloud` (``xyz`` float32
+        ``[N, 3]`` in the unit of ``baseline``, ``rgb`` uint8 ``[N, 3]`` from :attr:`left_image`).
+
+        ``Z = fx * baseline / (disparity + doffs)``, ``X = (u - cx) Z / fx``, ``Y = (v - cy) Z / fy`` (pixel
+        ``(u, v)`` = (column, row)); pixels with a non-finite disparity, ``disparity + doffs <= 0`` or
+        ``Z > max_depth`` are dropped, the others kept in row-major order. ``write_ply(path)`` saves it.
+        """
+        from .pointcloud import disparity_to_point_cloud
+
+        return disparity_to_point_cloud(self.disparity, fx, fy, cx, cy, baseline, doffs=doffs, max_depth=max_depth,
+                                        image=self.left_image)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -186,11 +203,24 @@ def _as_float32(x: torch.Tensor | np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.float32)
 
 
+def _as_rgb_uint8(image: torch.Tensor | np.ndarray | None) -> np.ndarray | None:
+    """A ``[3, H, W]`` (tensor/array) or ``[H, W, 3]`` image with values 0..255 as ``uint8 [H, W, 3]``."""
+    if image is None:
+        return None
+    a = image.detach().cpu().numpy() if isinstance(image, torch.Tensor) else np.asarray(image)
+    if a.ndim == 3 and a.shape[0] == 3 and a.shape[-1] != 3:
+        a = a.transpose(1, 2, 0)
+    if a.dtype != np.uint8:
+        a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+    return np.ascontiguousarray(a)
+
+
 def make_prediction_result(disparity: torch.Tensor | np.ndarray, uncertainty: torch.Tensor | np.ndarray,
-                           options: OutputOptions) -> PredictionResult:
-    """The :class:`PredictionResult` of ``[H, W]`` CPU maps with checked options."""
+                           options: OutputOptions, left_image: torch.Tensor | np.ndarray | None = None) -> PredictionResult:
+    """The :class:`PredictionResult` of ``[H, W]`` CPU maps with checked options (``left_image``: 0..255,
+    ``[3, H, W]`` or ``[H, W, 3]``, kept as ``uint8 [H, W, 3]``)."""
     d, u = _as_float32(disparity), _as_float32(uncertainty)
     vmin, vmax = (None, None) if options.color_range is None else options.color_range
     colored = _apply_colormap(d, vmin, vmax, options.colormap)
     depth = None if options.depth is None else _depth(d, *options.depth)
-    return PredictionResult(disparity=d, uncertainty=u, colored=colored, depth=depth)
+    return PredictionResult(disparity=d, uncertainty=u, colored=colored, depth=depth, left_image=_as_rgb_uint8(left_image))

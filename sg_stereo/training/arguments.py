@@ -17,11 +17,12 @@ from typing import Any, Optional, Sequence
 
 from ..backbones import backbone_names
 from ..configuration_sg import INTERPOLATION_MODES, LOSS_NAMES, SGConfig
-from ..model_card import DATASETS as DATASET_TITLES
+from ..evaluation import EVAL_DATASETS
 from .schedules import lr_lambda_factory, parse_interval
 
-#: Datasets a run can train on: every dataset of the package's table but Middlebury (an evaluation set).
-DATASETS = tuple(name for name in DATASET_TITLES if name != "middlebury")
+#: Datasets a run can train on: every evaluation dataset but Middlebury (an evaluation set only); ``folder`` is
+#: your own left/, right/, disparity/ folders (:func:`sg_stereo.data.load_folder`).
+DATASETS = tuple(name for name in EVAL_DATASETS if name != "middlebury")
 AUGMENTATIONS = ("crop", "color", "igev")
 MIXED_PRECISION = ("no", "fp16", "bf16")
 REPORT_TO = ("auto", "jsonl", "tensorboard")
@@ -55,10 +56,11 @@ class TrainingConfig:
     # ---------------------------------------------------------------- data
     dataset: str = field(default="synthetic", metadata=_help(f"training data: {', '.join(DATASETS)}"))
     data_root: Optional[str] = field(default=None, metadata=_help(
-        "dataset root (kitti-mix: a folder holding kitti2012/ and kitti2015/, or 'ROOT2012,ROOT2015'); "
+        "dataset root (kitti-mix: a folder holding kitti2012/ and kitti2015/, or 'ROOT2012,ROOT2015'; "
+        "folder: a folder holding left/, right/, disparity/ and optionally valid/ and splits/{train,val}.txt); "
         "synthetic: where the generated set lives (default: a folder under synthetic_cache)"))
     train_split: Optional[str] = field(default=None, metadata=_help("training split (default: train)"))
-    eval_split: Optional[str] = field(default=None, metadata=_help("held-out split (default: test for SceneFlow/synthetic, val for KITTI); 'none' disables evaluation"))
+    eval_split: Optional[str] = field(default=None, metadata=_help("held-out split (default: test for SceneFlow/synthetic, val for KITTI and folder); 'none' disables evaluation"))
     sceneflow_pass: str = field(default="finalpass", metadata=_help("SceneFlow pass: finalpass or cleanpass"))
     list_file: Optional[str] = field(default=None, metadata=_help("SceneFlow: GwcNet-style training list (relative to data_root)"))
     eval_list_file: Optional[str] = field(default=None, metadata=_help("SceneFlow: GwcNet-style evaluation list"))
@@ -218,6 +220,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
     its ``--no-`` form."""
     from transformers import HfArgumentParser
 
+    from ..cli import one_line_errors
+
     parser = HfArgumentParser(
         TrainingConfig, prog="train.py", formatter_class=argparse.HelpFormatter,
         description="Train an SG stereo model (sg_stereo). With no arguments: the main job, SG-MSNet2D on a "
@@ -241,7 +245,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
             default = f.default_factory() if f.default is dataclasses.MISSING else f.default
             action.help = f"{action.help} (default: {default})"
         action.default = argparse.SUPPRESS
-    return parser
+    return one_line_errors(parser)
 
 
 def config_from_args(argv: Optional[Sequence[str]] = None) -> TrainingConfig:

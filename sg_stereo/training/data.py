@@ -147,7 +147,9 @@ def training_transform(cfg: TrainingConfig, normalization: str):
     colour jitter) or ``igev`` (IGEV-Stereo's augmentation)."""
     from ..data import ColorJitter, StereoTransform
 
-    options = dict(crop_size=cfg.crop_size, normalize=normalization, sparse=cfg.dataset.startswith("kitti"), seed=cfg.seed)
+    # folder: the loader knows whether the ground truth is sparse (PNG disparities or masks); None defers to it
+    sparse = None if cfg.dataset == "folder" else cfg.dataset.startswith("kitti")
+    options = dict(crop_size=cfg.crop_size, normalize=normalization, sparse=sparse, seed=cfg.seed)
     if cfg.augment == "igev":
         return StereoTransform.igev(**options)
     if cfg.augment == "color":
@@ -157,11 +159,14 @@ def training_transform(cfg: TrainingConfig, normalization: str):
 
 def training_set(cfg: TrainingConfig, normalization: str) -> StereoTrainingSet:
     """The augmented training split of ``cfg.dataset``."""
-    from ..data import build_dataset
+    from ..data import build_dataset, get_decoder
 
     base = build_dataset(cfg.dataset, data_root(cfg), cfg.train_split or "train", max_disp=cfg.resolved_max_disp,
                          **loader_options(cfg, cfg.list_file))
-    return StereoTrainingSet(base, training_transform(cfg, normalization), cfg.seed)
+    transform = training_transform(cfg, normalization)
+    if transform.sparse is None:  # folder: sparse if the loader found PNG disparities or validity masks
+        transform = transform.with_sparse(get_decoder(base).sparse)
+    return StereoTrainingSet(base, transform, cfg.seed)
 
 
 def training_loader(cfg: TrainingConfig, dataset: StereoTrainingSet, pin_memory: bool) -> torch.utils.data.DataLoader:

@@ -1,0 +1,122 @@
+"""``sg-stereo``: the dispatcher lists every sub-command, each one's ``--help`` works and a bad argument is one
+``error:`` line with exit status 2 (subprocesses, no traceback); ``scripts/*.py`` run the same functions;
+``sg-stereo env`` reports versions, threads, the CPU's bf16 support and CUDA.
+
+``predict`` and ``export`` dispatch to ``sg_stereo.inference.cli`` and ``sg_stereo.export`` (written beside
+this module by another change); their tests fail until those modules exist.
+"""
+
+from __future__ import annotations
+
+import os
+import runpy
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sg_stereo.cli import COMMANDS, command_main, environment, format_environment
+from sg_stereo.cli import main as cli_main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def sg_stereo_command() -> list[str]:
+    """The installed console script, else the module (a checkout that was not pip-installed)."""
+    script = Path(sys.executable).parent / "sg-stereo"
+    if script.is_file():
+        return [str(script)]
+    found = shutil.which("sg-stereo")
+    return [found] if found else [sys.executable, "-m", "sg_stereo.cli"]
+
+
+def run(*args: str, script: Path | None = None, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    pythonpath = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, PYTHONPATH=pythonpath, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
+    cmd = [sys.executable, str(script)] if script else sg_stereo_command()
+    return subprocess.run([*cmd, *args], capture_output=True, text=True, env=env, timeout=300, check=False,
+                          cwd=cwd)
+
+
+def assert_one_error_line(proc: subprocess.CompletedProcess, fragment: str = "") -> str:
+    assert proc.returncode == 2, (proc.returncode, proc.stdout, proc.stderr)
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("error: "), lines[0]
+    assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+#: sub-command -> (a bad command line, a fragment of its error line)
+BAD_ARGUMENTS = {
+    "train": (["--lr", "abc"], "--lr"),
+    "predict": (["--no-such-flag"], ""),
+    "evaluate": (["--model", "m", "--dataset", "nope", "--data-root", "x"], "--dataset"),
+    "export": (["--no-such-flag"], ""),
+    "convert": (["missing.ckpt", "out", "--backbone", "msnet2d"], "missing.ckpt"),
+    "make-synthetic": (["out", "--num", "0"], "--num"),
+    "env": (["--no-such-flag"], "unrecognized arguments"),
+}
+
+
+def test_every_command_has_a_bad_argument_case():
+    assert set(BAD_ARGUMENTS) == set(COMMANDS) == {"train", "predict", "evaluate", "export", "convert", "make-synthetic", "env"}
+
+
+def test_top_level_help_lists_every_command():
+    proc = run("--help")
+    assert proc.returncode == 0, proc.stderr
+    for name, (_, description) in COMMANDS.items():
+        assert any(line.split()[:1] == [name] and description in line for line in proc.stdout.splitlines()), name
+    assert_one_error_line(run("no-such-command"), "unknown command 'no-such-command'")
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_command_help_and_bad_argument(command, tmp_path):
+    proc = run(command, "--help")
+    assert proc.returncode == 0, proc.stderr
+    assert "usage:" in proc.stdout and "Traceback" not in proc.stderr
+    args, fragment = BAD_ARGUMENTS[command]
+    assert_one_error_line(run(command, *args, cwd=tmp_path), fragment)  # relative paths stay in tmp_path
+
+
+SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "convert": "convert_official.py",
+           "make-synthetic": "make_synthetic.py"}
+
+
+@pytest.mark.parametrize("command", list(SCRIPTS))
+def test_scripts_are_thin_wrappers_of_the_same_function(command):
+    namespace = runpy.run_path(str(REPO / "scripts" / SCRIPTS[command]), run_name="not_main")
+    assert namespace["main"] is command_main(command)
+
+
+def test_script_and_command_report_the_same_error(tmp_path):
+    args = [str(tmp_path / "out"), "--num", "2", "--test-fraction", "2"]
+    a, b = run("make-synthetic", *args), run(*args, script=REPO / "scripts" / "make_synthetic.py")
+    assert assert_one_error_line(a, "--test-fraction") == assert_one_error_line(b, "--test-fraction")
+
+
+def test_make_synthetic_in_process(tmp_path, capsys):
+    assert cli_main(["make-synthetic", str(tmp_path / "s"), "--num", "3", "--height", "32", "--width", "64", "--no-progress"]) == 0
+    assert "wrote 2 train + 1 test pairs" in capsys.readouterr().out
+    assert cli_main(["make-synthetic", str(tmp_path / "s"), "--num", "3"]) == 2  # not empty, no --overwrite
+    assert capsys.readouterr().err.startswith("error: ")
+
+
+def test_env(capsys):
+    env = environment()
+    for key in ("sg_stereo", "torch", "transformers", "accelerate", "datasets", "numpy", "opencv"):
+        assert env["versions"][key], key
+    assert env["torch_threads"] >= 1
+    assert isinstance(env["fast_bf16_cpu"], bool) and isinstance(env["cuda_available"], bool)
+    assert env["cpu"]
+    text = format_environment(env)
+    for fragment in ("torch threads", "bf16 on cpu", "cuda", "cpu capability"):
+        assert fragment in text
+    assert cli_main(["env", "--json"]) == 0
+    import json
+
+    assert json.loads(capsys.readouterr().out)["versions"]["torch"] == env["versions"]["torch"]
