@@ -1,6 +1,7 @@
 # sg_stereo: set up the virtual environment, run the main job, run the tests.
 #   make venv    .venv with the CPU build of torch first, then the package (editable) and its dev extras
-#   make train   the main job: SG-MSNet2D on a generated synthetic set (ARGS="--flag value ..." adds flags)
+#   make train   the main job: SG-GwcNet-g on a generated synthetic set, configs/synthetic_sg_gwcnet-g.yaml
+#                (ARGS="--flag value ..." adds flags)
 #   make test    the test suite (PYTEST_ARGS="-k resume" to select)
 
 PYTHON ?= python3
@@ -19,10 +20,10 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 train: $(STAMP)
-	$(VENV)/bin/python scripts/train.py $(ARGS)
+	$(VENV)/bin/python scripts/train.py --config configs/synthetic_sg_gwcnet-g.yaml $(ARGS)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
 
 clean-outputs:
-	rm -rf outputs/sg-msnet2d-synthetic .cache/synthetic
+	rm -rf outputs/sg-gwcnet-g-synthetic .cache/synthetic

@@ -3,8 +3,8 @@
     python benchmarks/training_speed.py            # the main job's step and a 256x512 GwcNet-g step
     python benchmarks/training_speed.py --quick    # fewer steps
 
-Cases: the main job's model (``configs/synthetic_sg_msnet2d.yaml``: SG-MSNet2D, its crop and batch) and
-GwcNet-g with SG at 256x512, batch 1. Variants: ``default`` (what ``scripts/train.py`` runs) and
+Cases: the main job's model (``configs/synthetic_sg_gwcnet-g.yaml``: SG-GwcNet-g, its crop and batch), the
+MSNet2D preset (``configs/synthetic_sg_msnet2d.yaml``) and GwcNet-g with SG at 256x512, batch 1. Variants: ``default`` (what ``scripts/train.py`` runs) and
 ``channels-last`` (:func:`sg_stereo.optimization.use_channels_last` on the training model). Printed:
 seconds per step (median over the timed steps, after warm-up steps), pairs/s, the ratio to
 ``default``, and the per-stage split of one step (forward / backward / optimiser).
@@ -24,13 +24,13 @@ REPO = Path(__file__).resolve().parents[1]
 def cases():
     import yaml
 
-    main_job = yaml.safe_load((REPO / "configs" / "synthetic_sg_msnet2d.yaml").read_text())
-    crop = tuple(main_job.get("crop_size", (64, 128)))
-    return {
-        "main job (msnet2d)": {"backbone": main_job.get("backbone", "msnet2d"), "max_disp": main_job.get("max_disp", 192),
-                               "crop": crop, "batch": int(main_job.get("batch_size", 4))},
-        "gwcnet-g 256x512": {"backbone": "gwcnet-g", "max_disp": 192, "crop": (256, 512), "batch": 1},
-    }
+    out = {}
+    for label, preset in (("main job (gwcnet-g)", "synthetic_sg_gwcnet-g.yaml"), ("msnet2d preset", "synthetic_sg_msnet2d.yaml")):
+        cfg = yaml.safe_load((REPO / "configs" / preset).read_text())
+        out[label] = {"backbone": cfg["backbone"], "max_disp": cfg.get("max_disp", 192),
+                      "crop": tuple(cfg.get("crop_size", (64, 128))), "batch": int(cfg.get("batch_size", 4))}
+    out["gwcnet-g 256x512"] = {"backbone": "gwcnet-g", "max_disp": 192, "crop": (256, 512), "batch": 1}
+    return out
 
 
 def run_case(spec: dict, variant: str, steps: int, warmup: int, threads: int) -> dict:

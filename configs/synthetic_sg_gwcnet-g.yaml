@@ -1,9 +1,10 @@
-# The main job with GwcNet-g instead of MSNet2D: the same synthetic set and protocol, 300 steps.
-# On 2 CPU cores MSNet2D mostly learns the disparity prior in the main job's budget (its held-out EPE
-# ends near that of a constant prediction), while GwcNet-g's group-wise correlation volume starts
-# matching within a few hundred steps. Measured on 2 CPU cores: 6 min 38 s, held-out EPE 26.62 px before
-# training, 5.74 px after (D1 30.7 %; a constant prediction scores 7.52 px on these pairs).
-# Run: python scripts/train.py --config configs/synthetic_sg_gwcnet-g.yaml
+# The main job (`make train`): SG-GwcNet-g on a small generated synthetic set, 400 steps, about 10 min on
+# 2 CPU cores (numbers in the README). GwcNet-g's group-wise correlation volume starts matching within a few
+# hundred steps where MSNet2D (configs/synthetic_sg_msnet2d.yaml) mostly learns the disparity prior, and the
+# classifier weights scaled by 0.1 at initialisation (head_init_scale) start SG from wide distributions
+# instead of the near one-hots of the official initialisation (300 steps on the older generator: held-out
+# EPE 3.92 px with it, 5.51 px without, 4.50 px for the smooth-L1 baseline).
+# Run: make train   (or: python scripts/train.py --config configs/synthetic_sg_gwcnet-g.yaml)
 
 
 # ---- model
@@ -14,6 +15,7 @@ d_ext: 16
 interpolation: bilinear
 sigma: 0.5
 sg_lambda: 0.5
+head_init_scale: 0.1
 
 # ---- data
 dataset: synthetic
@@ -22,6 +24,8 @@ synthetic_test_pairs: 16
 synthetic_size: [96, 192]
 synthetic_max_disp: 64
 synthetic_seed: 0
+synthetic_textures: mixed
+synthetic_photometric: true
 crop_size: [64, 128]
 augment: crop
 batch_size: 4
@@ -31,12 +35,12 @@ optimizer: adamw
 lr: 0.001
 weight_decay: 0.01
 lr_schedule: constant
-max_steps: 300
+max_steps: 400
 seed: 1
 
 # ---- output
 output_dir: outputs/sg-gwcnet-g-synthetic
 checkpoint_every: 100
 checkpoints_total_limit: 2
-eval_every: 0
+eval_every: 100
 logging_every: 10

@@ -26,7 +26,7 @@ if (REPO / "sg_stereo").is_dir() and str(REPO) not in sys.path:  # run from a ch
     sys.path.insert(0, str(REPO))
 
 #: The trained model of the main job (`make train`), used by default when it exists.
-TRAINED_MODEL = REPO / "outputs" / "sg-msnet2d-synthetic"
+TRAINED_MODEL = REPO / "outputs" / "sg-gwcnet-g-synthetic"
 #: Middlebury 2014 Motorcycle, as scikit-image ships it (1/4 resolution): focal length (px), baseline (m).
 MOTORCYCLE_FOCAL, MOTORCYCLE_BASELINE = 994.978, 0.193001
 UNTRAINED_NOTE = "untrained: random weights (no trained model found), the output shows the pipeline only"
@@ -57,7 +57,14 @@ def untrained_model_dir() -> str:
 
 
 def default_model() -> str:
-    return str(TRAINED_MODEL) if (TRAINED_MODEL / "config.json").is_file() else untrained_model_dir()
+    """The shipped default model (``pretrained/``, :func:`sg_stereo.pretrained.default_model_path`), else the
+    main job's model, else a labelled untrained one (e.g. an install without ``pretrained/``)."""
+    from sg_stereo.pretrained import default_model_path
+
+    try:
+        return default_model_path()
+    except FileNotFoundError:
+        return str(TRAINED_MODEL) if (TRAINED_MODEL / "config.json").is_file() else untrained_model_dir()
 
 
 def model_label(model_dir: str) -> str:
@@ -191,7 +198,7 @@ def build_demo(model: str | None = None):
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", default=None, help="model directory (default: the main job's model, else untrained)")
+    parser.add_argument("--model", default=None, help="model directory (default: the shipped model in pretrained/, else the main job's, else untrained)")
     parser.add_argument("--host", default=os.environ.get("GRADIO_SERVER_NAME", "127.0.0.1"))
     parser.add_argument("--port", type=int, default=int(os.environ.get("GRADIO_SERVER_PORT", 7860)))
     args = parser.parse_args(argv)

@@ -13,6 +13,7 @@ from transformers import PretrainedConfig
 
 LOSS_NAMES = ("sg", "smooth_l1", "l1", "ce", "laplacian_ce")
 INTERPOLATION_MODES = ("bilinear", "trilinear")
+SG_TARGET_MODES = ("sampled", "unbiased")
 
 
 def _backbone_class(name: Any):
@@ -62,6 +63,13 @@ class SGConfig(PretrainedConfig):
         sigma (`float`, defaults to 0.5):
             Width of the Sampling-Gaussian target, in bins of the supervised distribution (quarter bins
             in bilinear mode, where 0.5 is 2 px; full-resolution bins in trilinear mode). `> 0`.
+        sg_target (`str`, defaults to `"sampled"`):
+            The Sampling-Gaussian target of the losses that use it (`"sg"`, `"l1"`, `"ce"`). `"sampled"` is the
+            paper's: the Gaussian centred at the ground truth `mu`, sampled at the bins and normalised; its mean
+            is off `mu` by up to 2.26e-2 bins at `sigma = 0.5` (the sampling) and by much more within a few
+            `sigma` of the range ends (the truncation). `"unbiased"` re-centres it, per pixel, so that its mean
+            is exactly `mu` (`mu` clamped into `[bin 0, last bin]`; see
+            :func:`sg_stereo.sampling_gaussian.unbiased_center`).
         sg_lambda (`float`, defaults to 0.5):
             Weight of the cosine term: `loss = L1(p, q) - sg_lambda * cos(p, q)`. `>= 0`.
         interpolation (`str`, defaults to `"bilinear"`):
@@ -105,6 +113,7 @@ class SGConfig(PretrainedConfig):
         valid_iters: int = 32,
         igev_gamma: float = 0.9,
         igev_freeze_bn: bool = True,
+        sg_target: str = "sampled",
         **kwargs: Any,
     ) -> None:
         self.backbone = backbone
@@ -122,6 +131,7 @@ class SGConfig(PretrainedConfig):
         self.valid_iters = valid_iters
         self.igev_gamma = igev_gamma
         self.igev_freeze_bn = igev_freeze_bn
+        self.sg_target = sg_target
         self.validate()
         super().__init__(**kwargs)
 
@@ -163,6 +173,7 @@ class SGConfig(PretrainedConfig):
             raise ValueError(f"SGConfig.sg_lambda must be >= 0, got {self.sg_lambda!r}")
         self.interpolation = _choice("interpolation", self.interpolation, INTERPOLATION_MODES)
         self.loss = _choice("loss", self.loss, LOSS_NAMES)
+        self.sg_target = _choice("sg_target", getattr(self, "sg_target", "sampled"), SG_TARGET_MODES)
         self.laplace_b = _number("laplace_b", self.laplace_b)
         if not self.laplace_b > 0:
             raise ValueError(f"SGConfig.laplace_b must be > 0, got {self.laplace_b!r}")

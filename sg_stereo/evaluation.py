@@ -32,6 +32,26 @@ predicted (e.g. to write a KITTI submission).
 ``summary[mask][metric]`` is the mean over images (the GwcNet/MSNet convention) and
 ``summary[mask][metric + "_pooled"]`` the value over all valid pixels of all images (the KITTI devkit
 convention). :func:`format_summary` prints them as a table.
+
+Optional extras (keywords of :func:`evaluate`, flags of ``sg-stereo evaluate``):
+
+* ``by_range=True`` / ``--by-range``: ``result["by_range"][mask][bin]`` with ``bin`` one of ``low``
+  (``gt < 10``), ``mid`` (``10 <= gt < max_disp - 10``) and ``high`` (``gt >= max_disp - 10``), with
+  ``max_disp`` the **model's** range (``config.max_disp``), pooled over all pixels of all images
+  (:class:`~sg_stereo.metrics.RangeAccumulator`). Each bin only holds pixels of its mask, so ``low`` is
+  ``0 < gt < 10`` and, on the SceneFlow-format sets (masks ``gt < max_disp``), ``high`` is
+  ``max_disp - 10 <= gt < max_disp``; on KITTI / Middlebury / folders (no upper bound) ``high`` also
+  holds every pixel beyond the model's range. :func:`format_by_range` prints it.
+* ``confidence=True`` / ``--confidence``: ``result["confidence"]``: the sparsification curve of the
+  predictor's ``uncertainty`` (the std of the predicted distribution) against the ``all`` mask's errors,
+  its oracle and the AUSE (:func:`sg_stereo.metrics.sparsification`, curves in px, not normalised;
+  ``ause_normalized`` divides by the EPE), over at most ``confidence_pixels`` pixels per image (a fixed
+  random subset, seed 0). :func:`format_confidence` prints it.
+* ``multimodality=True`` / ``--multimodality``: ``result["multimodality"]``: the mean share of the
+  predicted distribution's mass outside +-1 bin of its mode over the ``all`` pixels
+  (:func:`sg_stereo.metrics.multimodality`); it needs the full-resolution distribution, which the
+  predictor does not keep, so it costs a second forward pass per batch (:func:`multimodality_of`,
+  PyTorch backend only).
 """
 
 from __future__ import annotations
@@ -49,12 +69,19 @@ import numpy as np
 import torch
 
 from .inference import StereoPredictor
-from .metrics import METRIC_NAMES, MetricAccumulator
+from .metrics import (
+    METRIC_NAMES,
+    RANGE_NAMES,
+    MetricAccumulator,
+    RangeAccumulator,
+    sparsification,
+)
+from .metrics import multimodality as _multimodality
 from .model_card import DATASETS
 from .modeling_sg import SGStereoModel
 
-__all__ = ["EVAL_DATASETS", "dataset_root", "evaluate", "evaluation_max_disp", "format_summary", "load_eval_dataset",
-           "main", "sample_masks"]
+__all__ = ["EVAL_DATASETS", "constant_prediction", "dataset_root", "evaluate", "median_disparity", "evaluation_max_disp", "format_summary", "load_eval_dataset",
+           "main", "sample_masks", "format_by_range", "format_confidence", "multimodality_of"]
 
 #: Dataset names understood by :func:`load_eval_dataset` (and ``scripts/evaluate.py``): the keys of the
 #: package's one table of datasets, :data:`sg_stereo.model_card.DATASETS` (``folder``: your own folders,
@@ -164,6 +191,12 @@ def evaluate(
     padding_mode: str = "replicate",
     save_kitti_submission: str | os.PathLike | None = None,
     progress: bool = False,
+    by_range: bool = False,
+    range_low: float = 10.0,
+    range_high_margin: float = 10.0,
+    confidence: bool = False,
+    confidence_pixels: int = 20000,
+    multimodality: bool = False,
 ) -> dict[str, Any]:
     """Predict and score every pair of ``dataset``.
 
@@ -184,6 +217,15 @@ def evaluate(
             (``round(d * 256)``, ``0`` where ``d <= 0``) named ``<sample name>.png`` (the left
             image's name, e.g. ``000000_10.png``). For the KITTI 2015 server, zip them as ``disp_0/``.
         progress: show a tqdm progress bar.
+        by_range: add ``result["by_range"]``: the metrics of every mask for ground truth ``< range_low``,
+            in ``[range_low, config.max_disp - range_high_margin)`` and ``>= config.max_disp -
+            range_high_margin`` (pooled over the set; see the module docstring for what each bin holds).
+        confidence: add ``result["confidence"]``: sparsification curve, oracle and AUSE of the predicted
+            ``uncertainty`` on the ``all`` mask (``None`` when the model gives no uncertainty).
+        confidence_pixels: at most this many ``all`` pixels per image enter the curve (a fixed random
+            subset, seed 0, so runs are reproducible).
+        multimodality: add ``result["multimodality"]``: mean share of the distribution's mass outside
+            +-1 bin of its mode over the ``all`` pixels (a second forward pass per batch; PyTorch backend).
 
     Returns:
         The result dict described in the module docstring.
@@ -199,6 +241,10 @@ def evaluate(
         n = min(n, max_images)
     if n == 0:
         raise ValueError("the dataset is empty")
+    if confidence and confidence_pixels < 1:
+        raise ValueError(f"confidence_pixels must be >= 1, got {confidence_pixels}")
+    if multimodality and getattr(predictor, "backend", "torch") != "torch":
+        raise ValueError("multimodality needs the PyTorch backend (the ONNX graph returns no distribution)")
     submission = Path(save_kitti_submission) if save_kitti_submission is not None else None
     if submission is not None:
         from .data.formats import write_kitti_disparity
@@ -206,6 +252,13 @@ def evaluate(
         submission.mkdir(parents=True, exist_ok=True)
 
     accumulators: dict[str, MetricAccumulator] = {}
+    range_accumulators: dict[str, RangeAccumulator] = {}
+    model_max_disp = float(predictor.config.max_disp)
+    rng = np.random.default_rng(0)
+    conf_errors: list[np.ndarray] = []
+    conf_uncertainty: list[np.ndarray] = []
+    conf_state = {"missing": False, "dropped": 0}
+    modality = {"sum": 0.0, "pixels": 0}
     per_image: list[dict[str, Any]] = []
     bar = None
     if progress:
@@ -213,7 +266,7 @@ def evaluate(
 
         bar = tqdm(total=n, desc=f"evaluate {dataset_name or ''}".strip(), unit="pair")
 
-    def score(sample: dict[str, Any], disparity: np.ndarray) -> None:
+    def score(sample: dict[str, Any], disparity: np.ndarray, uncertainty: np.ndarray | None = None) -> None:
         name = str(sample.get("name") or f"{len(per_image):06d}")
         record: dict[str, Any] = {"name": name, "height": int(disparity.shape[0]), "width": int(disparity.shape[1])}
         masks = sample_masks(sample, max_disp)
@@ -225,9 +278,40 @@ def evaluate(
                 acc = accumulators.setdefault(key, MetricAccumulator())
                 metrics = acc.update(disparity, gt, mask, name)
                 record[key] = {k: _finite(v) for k, v in metrics.items() if k != "name"}
+                if by_range:
+                    range_accumulators.setdefault(key, RangeAccumulator(model_max_disp, range_low, range_high_margin)).update(
+                        disparity, gt, mask)
+            if confidence and "all" in masks:
+                collect_confidence(disparity, gt, masks["all"], uncertainty)
         per_image.append(record)
         if submission is not None:
             write_kitti_disparity(submission / f"{name}.png", disparity)
+
+    def collect_confidence(disparity: np.ndarray, gt: np.ndarray, mask: np.ndarray, uncertainty: np.ndarray | None) -> None:
+        if uncertainty is None or not np.isfinite(np.asarray(uncertainty)[mask]).any():
+            conf_state["missing"] = conf_state["missing"] or bool(mask.any())
+            return
+        err = np.abs(disparity.astype(np.float64) - gt)[mask]
+        unc = np.asarray(uncertainty, dtype=np.float64)[mask]
+        finite = np.isfinite(err) & np.isfinite(unc)
+        conf_state["dropped"] += int((~finite).sum())
+        err, unc = err[finite], unc[finite]
+        if err.size > confidence_pixels:
+            pick = np.sort(rng.choice(err.size, confidence_pixels, replace=False))
+            err, unc = err[pick], unc[pick]
+        conf_errors.append(err)
+        conf_uncertainty.append(unc)
+
+    def collect_multimodality(samples: list[dict[str, Any]]) -> None:
+        pairs = [predictor.prepare_pair(s["left"], s["right"]) for s in samples]
+        lefts, rights = torch.stack([a for a, _ in pairs]), torch.stack([b for _, b in pairs])
+        share, _ = multimodality_of(predictor, lefts, rights)
+        for k, sample in enumerate(samples):
+            masks = sample_masks(sample, max_disp)
+            if "all" in masks:
+                values = share[k].numpy()[masks["all"]]
+                modality["sum"] += float(values.astype(np.float64).sum())
+                modality["pixels"] += int(values.size)
 
     start = time.perf_counter()
     batch: list[dict[str, Any]] = []
@@ -235,7 +319,9 @@ def evaluate(
     def flush() -> None:
         results = predictor.predict([s["left"] for s in batch], [s["right"] for s in batch], batch_size=max(1, len(batch)))
         for sample, result in zip(batch, results):
-            score(sample, result.disparity)
+            score(sample, result.disparity, getattr(result, "uncertainty", None))
+        if multimodality:
+            collect_multimodality(batch)
         if bar is not None:
             bar.update(len(batch))
             if "all" in accumulators and accumulators["all"].per_image:
@@ -257,7 +343,7 @@ def evaluate(
     summary = {key: {k: _finite(v) for k, v in acc.summary().items()} for key, acc in accumulators.items()}
     for s in summary.values():
         s["images"] = int(s["images"])
-    return {
+    out = {
         "dataset": dataset_name,
         "model": predictor.config.backbone,
         "max_disp": max_disp,
@@ -268,6 +354,119 @@ def evaluate(
         "summary": summary,
         "per_image": per_image,
     }
+    if by_range:
+        out["by_range"] = {key: {name: {k: _finite(v) for k, v in r.items()} for name, r in acc.summary().items()}
+                           for key, acc in range_accumulators.items()}
+        out["by_range_model_max_disp"] = model_max_disp
+    if confidence:
+        out["confidence"] = _confidence_record(conf_errors, conf_uncertainty, conf_state, confidence_pixels)
+    if multimodality:
+        out["multimodality"] = {"mask": "all", "pixels": modality["pixels"],
+                                "mean": modality["sum"] / modality["pixels"] if modality["pixels"] else None}
+    return out
+
+
+def _confidence_record(errors: list[np.ndarray], uncertainty: list[np.ndarray], state: dict[str, Any],
+                       per_image: int) -> dict[str, Any] | None:
+    """``result["confidence"]`` from the collected pixels; ``None`` without any (no ground truth, or no
+    uncertainty from the model)."""
+    if not errors or sum(e.size for e in errors) == 0:
+        return None
+    sp = sparsification(np.concatenate(errors), np.concatenate(uncertainty))
+    return {"mask": "all", "pixels": sp["pixels"], "pixels_per_image": per_image, "dropped_nonfinite": state["dropped"],
+            "epe": sp["epe"], "ause": sp["ause"], "ause_normalized": sp["ause_normalized"], "normalized": False,
+            "fractions": [float(v) for v in sp["fractions"]], "curve": [float(v) for v in sp["curve"]],
+            "oracle": [float(v) for v in sp["oracle"]]}
+
+
+def multimodality_of(model: SGStereoModel | StereoPredictor, left: torch.Tensor, right: torch.Tensor,
+                     valid: torch.Tensor | np.ndarray | None = None, radius: float | None = None,
+                     padding_mode: str = "replicate") -> tuple[torch.Tensor, float]:
+    """:func:`sg_stereo.metrics.multimodality` of a model's predicted distribution on one batch.
+
+    Runs the (non-optimised) PyTorch model once in eval mode, takes its full-resolution distribution
+    ``probability`` ``[B, D, H, W]`` and ``bin_values``, crops the padding and measures the share of mass
+    outside +-1 bin of the mode.
+
+    Args:
+        model: an :class:`~sg_stereo.SGStereoModel` or a PyTorch-backend :class:`StereoPredictor` (its
+            device, dtype and padding are used).
+        left, right: ``[B, 3, H, W]`` (or ``[3, H, W]``) images with values 0..255.
+        valid: optional bool ``[B, H, W]`` pixels for the mean.
+        radius: window half-width in pixels (default: one bin width).
+        padding_mode: for a model (a predictor keeps its own).
+
+    Returns:
+        ``(share, mean)``: float32 ``[B, H, W]`` on the CPU and its mean over ``valid`` (NaN if none).
+    """
+    predictor = model if isinstance(model, StereoPredictor) else StereoPredictor(model, padding_mode=padding_mode)
+    if getattr(predictor, "backend", "torch") != "torch":
+        raise ValueError("multimodality_of needs the PyTorch backend (the ONNX graph returns no distribution)")
+    left, right = torch.as_tensor(left), torch.as_tensor(right)
+    if left.dim() == 3:
+        left, right = left.unsqueeze(0), right.unsqueeze(0)
+    net = predictor.model
+    was_training = net.training
+    net.eval()
+    try:
+        with torch.inference_mode():
+            lx, rx, padding = predictor.processor.preprocess(left.float(), right.float(), device=predictor.device, dtype=predictor.dtype)
+            out = net(lx, rx)
+            if out.probability is None or out.bin_values is None:
+                raise ValueError("this model's head returns no distribution over bins")
+            prob = predictor.processor.postprocess(out.probability, padding).float()
+            share, _ = _multimodality(prob, out.bin_values.float(), None, radius)
+    finally:
+        if was_training:
+            net.train()
+    share = share.cpu()
+    if valid is None:
+        return share, float(share.double().mean())
+    mask = torch.as_tensor(np.asarray(valid) if not isinstance(valid, torch.Tensor) else valid).to(torch.bool).reshape(share.shape)
+    return share, float(share[mask].double().mean()) if bool(mask.any()) else float("nan")
+
+
+def constant_prediction(dataset, value: float, max_disp: float | None = None, max_images: int | None = None) -> dict[str, Any]:
+    """The scores of predicting one disparity, ``value``, at every pixel: the reference a trained model must
+    beat to have learnt matching rather than the data's disparity prior (``value``: e.g. the training
+    ground truth's median, see :func:`median_disparity`). Same masks and metrics as :func:`evaluate`;
+    returns ``{mask: summary}`` (``summary["all"]["epe"]`` is the constant's EPE)."""
+    accumulators: dict[str, MetricAccumulator] = {}
+    n = len(dataset) if max_images is None else min(len(dataset), max_images)
+    for i in range(n):
+        sample = dataset[i]
+        masks = sample_masks(sample, max_disp)
+        if not masks:
+            continue
+        gt = _to_numpy(sample["disparity"]).astype(np.float32)
+        guess = np.full_like(gt, float(value))
+        for key, mask in masks.items():
+            accumulators.setdefault(key, MetricAccumulator()).update(guess, gt, mask, str(sample.get("name", i)))
+    if not accumulators:
+        raise ValueError("no sample of the dataset has ground truth")
+    summary = {key: {k: _finite(v) for k, v in acc.summary().items()} for key, acc in accumulators.items()}
+    for s in summary.values():
+        s["images"] = int(s["images"])
+        s["value"] = float(value)
+    return summary
+
+
+def median_disparity(dataset, max_images: int = 100, max_disp: float | None = None) -> float:
+    """The median valid ground-truth disparity over (at most ``max_images``, evenly spread) samples of
+    ``dataset``: the best single guess in L1 that a model can learn from its training data alone."""
+    n = len(dataset)
+    if n == 0:
+        raise ValueError("the dataset is empty")
+    picks = np.unique(np.linspace(0, n - 1, min(n, max_images)).round().astype(int))
+    values = []
+    for i in picks:
+        sample = dataset[int(i)]
+        masks = sample_masks(sample, max_disp)
+        if masks:
+            values.append(_to_numpy(sample["disparity"]).astype(np.float32)[masks["all"]])
+    if not values:
+        raise ValueError("no sample of the dataset has ground truth")
+    return float(np.median(np.concatenate(values)))
 
 
 def _size(sample: dict[str, Any]) -> tuple[int, ...]:
@@ -300,6 +499,64 @@ def format_summary(result: dict[str, Any], pooled: bool = True) -> str:
     for r in rows:
         out.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
     return "\n".join(out)
+
+
+def _table(title: str, header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in [header] + rows) for i in range(len(header))]
+    line = "  ".join(h.ljust(w) if i == 0 else h.rjust(w) for i, (h, w) in enumerate(zip(header, widths)))
+    out = [title, line, "-" * len(line)]
+    for r in rows:
+        out.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
+    return "\n".join(out)
+
+
+def format_by_range(result: dict[str, Any], masks: Sequence[str] | None = ("all", "noc")) -> str:
+    """A plain-text table of ``result["by_range"]`` (pooled metrics per ground-truth range), one row per
+    mask and range; ``masks=None`` prints every mask."""
+    by_range = result.get("by_range") or {}
+
+    def fmt(v: Any, digits: int) -> str:
+        return "-" if v is None else f"{v:.{digits}f}"
+
+    def span(r: dict[str, Any]) -> str:
+        lo, hi = r["range"]
+        return f"[{'-inf' if lo is None else f'{lo:g}'}, {'inf' if hi is None else f'{hi:g}'})"
+
+    rows = []
+    for key, bins in by_range.items():
+        if masks is not None and key not in masks:
+            continue
+        for name in RANGE_NAMES:
+            r = bins[name]
+            rows.append([f"{key} {name}", span(r), str(r["pixels"])] + [fmt(r[m], 3 if m == "epe" else 2) for m in METRIC_NAMES])
+    title = f"errors by ground-truth range (model max_disp {result.get('by_range_model_max_disp', '?')}, pooled over pixels)"
+    if not rows:
+        return title + "\n(no ground truth: nothing scored)"
+    return _table(title, ["mask range", "gt px", "pixels", "EPE", "D1 %", ">1px %", ">2px %", ">3px %"], rows)
+
+
+def format_confidence(result: dict[str, Any]) -> str:
+    """One block of text on ``result["confidence"]`` (AUSE, the curves at a few fractions) and
+    ``result["multimodality"]``."""
+    lines = []
+    conf = result.get("confidence", False)
+    if conf is None:
+        lines.append("confidence: no pixel with ground truth and a finite uncertainty")
+    elif conf:
+        lines.append(f"confidence ({conf['mask']}, {conf['pixels']} pixels): AUSE {conf['ause']:.4f} px "
+                     f"(normalised by EPE {conf['epe']:.3f}: {conf['ause_normalized']:.4f})")
+        fr = np.asarray(conf["fractions"])
+        rows = []
+        for target in (0.0, 0.1, 0.25, 0.5, 0.75, 0.9):
+            j = int(np.argmin(np.abs(fr - target)))
+            rows.append([f"{fr[j]:.2f}", f"{conf['curve'][j]:.3f}", f"{conf['oracle'][j]:.3f}"])
+        lines.append(_table("sparsification (mean EPE of the pixels kept after removing a fraction)",
+                            ["removed", "model", "oracle"], rows))
+    mm = result.get("multimodality")
+    if mm:
+        mean = "-" if mm["mean"] is None else f"{mm['mean']:.4f}"
+        lines.append(f"multimodality ({mm['mask']}, {mm['pixels']} pixels): mean mass outside +-1 bin of the mode {mean}")
+    return "\n".join(lines)
 
 
 # ============================================================================================
@@ -343,6 +600,12 @@ def parse_args(argv: Sequence[str] | None = None):
     p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (same-size pairs only)")
     p.add_argument("--padding", default="replicate", choices=["replicate", "zeros"], help="padding mode (zeros = official KITTI test protocol)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--by-range", action="store_true",
+                   help="also report the metrics for gt < 10, 10 <= gt < max_disp - 10 and gt >= max_disp - 10 (the model's max_disp)")
+    p.add_argument("--confidence", action="store_true",
+                   help="also report the sparsification curve and AUSE of the predicted uncertainty")
+    p.add_argument("--multimodality", action="store_true",
+                   help="also report the mean share of the distribution's mass outside +-1 bin of its mode (a second forward pass)")
     args = p.parse_args(argv)
     if args.batch_size < 1:
         p.error(f"--batch-size must be at least 1, got {args.batch_size}")
@@ -371,13 +634,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         predictor = StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size,
                                     padding_mode=args.padding)
         result = evaluate(predictor, dataset, dataset_name=args.dataset, max_disp=max_disp, max_images=args.max_images,
-                          save_kitti_submission=args.save_kitti_submission, progress=not args.no_progress)
+                          save_kitti_submission=args.save_kitti_submission, progress=not args.no_progress,
+                          by_range=args.by_range, confidence=args.confidence, multimodality=args.multimodality)
     except (OSError, ValueError, StereoDataError) as error:
         return fail(error)
     result["split"] = args.split or DEFAULT_SPLITS[args.dataset]
     result["model_path"] = str(args.model)
     result["data_root"] = str(args.data_root)
     print(format_summary(result))
+    if args.by_range:
+        print(format_by_range(result))
+    if args.confidence or args.multimodality:
+        print(format_confidence(result))
     if args.output_json:
         path = Path(args.output_json)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -168,7 +168,8 @@ def card_for_training_run(model, training: Mapping[str, Any], metrics: Optional[
         metrics, eval_split: the held-out metrics and their split.
         step: optimiser steps done.
         initial_metrics: the metrics before training.
-        extra: ``epochs_done``, ``num_processes``, ``train_seconds``.
+        extra: ``epochs_done``, ``num_processes``, ``train_seconds``, ``constant_prediction`` (the
+            :func:`sg_stereo.evaluation.constant_prediction` summary, quoted beside the model's EPE).
     """
     import yaml
 
@@ -190,6 +191,10 @@ def card_for_training_run(model, training: Mapping[str, Any], metrics: Optional[
     if metrics and initial_metrics and "epe" in metrics and "epe" in initial_metrics:
         summary = (f"Held-out EPE {metrics['epe']:.3f} px after {step} steps, "
                    f"from {initial_metrics['epe']:.3f} px before training.")
+        constant = (extra.get("constant_prediction") or {}).get("all") or {}
+        if constant.get("epe") is not None:
+            summary += (f" A constant prediction (the training ground truth's median, {constant['value']:.2f} px) "
+                        f"scores {constant['epe']:.3f} px on the same pairs.")
     return render_model_card(
         model.config, model_name=name, repo_id=training.get("push_to_hub") or output_dir, training=table,
         metrics=metrics, initial_metrics=initial_metrics, dataset=training.get("dataset"), eval_split=eval_split,

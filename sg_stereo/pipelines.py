@@ -4,6 +4,7 @@ Importing this module (``import sg_stereo`` does) registers the task, after whic
 
     from transformers import pipeline
     pipe = pipeline("stereo-matching", model="outputs/msnet2d-sg")   # a save_pretrained directory
+    pipe = pipeline("stereo-matching")                                 # the shipped default model
     out = pipe("left.png", "right.png")                                # or PIL / numpy / tensors
     out["disparity"], out["uncertainty"], out["colored"], out["depth"]
 
@@ -139,5 +140,22 @@ class StereoMatchingPipeline(Pipeline):
         self.model.save_pretrained(save_directory, **kwargs)
 
 
+class _DefaultModel(dict):
+    """The task's ``default`` entry, resolved when ``pipeline("stereo-matching")`` is called without a model:
+    the shipped model (:func:`sg_stereo.pretrained.default_model_path`, whose ``FileNotFoundError`` says
+    how to get it), so that a missing model is reported by name instead of as a failed Hub download."""
+
+    def __init__(self) -> None:
+        super().__init__(model=None)
+
+    def __getitem__(self, key: str) -> Any:
+        if key == "model":
+            from .pretrained import default_model_path
+
+            return default_model_path(), None
+        return super().__getitem__(key)
+
+
 if PIPELINE_REGISTRY.supported_tasks.get(TASK, {}).get("impl") is not StereoMatchingPipeline:
-    PIPELINE_REGISTRY.register_pipeline(TASK, pipeline_class=StereoMatchingPipeline, pt_model=SGStereoModel, type="image")
+    PIPELINE_REGISTRY.register_pipeline(TASK, pipeline_class=StereoMatchingPipeline, pt_model=SGStereoModel,
+                                        default=_DefaultModel(), type="image")

@@ -4,7 +4,8 @@ Everything works on distributions laid out ``[B, bins, H, W]`` and ground truth 
 ``mu`` ``[B, H, W]`` (see :func:`sg_stereo.ops.disparity_to_bin`). Pixels outside the valid mask never
 contribute, and a batch with no valid pixel gives a loss of exactly 0 (with a zero gradient), never NaN.
 
-* :func:`sampling_gaussian` -- the SG target: a Gaussian sampled at the bin positions, normalised.
+* :func:`sampling_gaussian` -- the SG target: a Gaussian sampled at the bin positions, normalised
+  (``target="unbiased"``: re-centred so that its mean is exactly ``mu``, see :func:`unbiased_center`).
 * :func:`sg_loss` -- ``mean_i |p_i - q_i| - sg_lambda * cos(p, q)`` averaged over valid pixels.
 * :func:`smooth_l1_loss`, :func:`cross_entropy_loss`, :func:`laplacian_target` -- the comparisons.
 * :func:`head_loss` -- the one entry point the models call with their :class:`~sg_stereo.SGConfig`.
@@ -12,6 +13,7 @@ contribute, and a batch with no valid pixel gives a loss of exactly 0 (with a ze
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
 import torch
@@ -33,15 +35,29 @@ def _safe_mu(mu: torch.Tensor) -> torch.Tensor:
     return torch.where(torch.isfinite(mu), mu, torch.zeros_like(mu))
 
 
-def sampling_gaussian(mu: torch.Tensor, num_bins: int, sigma: float) -> torch.Tensor:
+SG_TARGETS = ("sampled", "unbiased")
+
+
+def _gaussian_logits(center: torch.Tensor, num_bins: int, sigma: float) -> torch.Tensor:
+    d = _bin_positions(num_bins, center) - center.unsqueeze(1)
+    return -(d * d) / (2.0 * sigma * sigma)
+
+
+def sampling_gaussian(mu: torch.Tensor, num_bins: int, sigma: float, target: str = "sampled") -> torch.Tensor:
     """The Sampling-Gaussian target.
 
-    ``q_i = exp(-(i - mu)^2 / (2 sigma^2)) / sum_j exp(-(j - mu)^2 / (2 sigma^2))``.
+    ``q_i = exp(-(i - c)^2 / (2 sigma^2)) / sum_j exp(-(j - c)^2 / (2 sigma^2))`` with the centre
+    ``c = mu`` (``target="sampled"``, the paper's target) or ``c = unbiased_center(mu, num_bins, sigma)``
+    (``target="unbiased"``). The sampled target's mean ``sum_i q_i i`` is not ``mu``: the sampling at
+    integer bins moves it by up to 2.26e-2 bins at ``sigma = 0.5`` (periodically in ``mu``) and the
+    truncation at the range ends pulls it inward by much more. The unbiased target has mean ``mu``
+    (to float precision) for every ``mu`` in ``[0, num_bins - 1]`` (``mu`` outside is clamped in first).
 
     Args:
         mu: ``[B, H, W]`` centres in bin coordinates (non-finite entries are treated as 0; mask them).
         num_bins: number of bins of the distribution.
         sigma: width in bins, ``> 0``.
+        target: ``"sampled"`` (default) or ``"unbiased"``.
 
     Returns:
         ``[B, num_bins, H, W]`` float tensor summing to 1 over dim 1.
@@ -50,10 +66,105 @@ def sampling_gaussian(mu: torch.Tensor, num_bins: int, sigma: float) -> torch.Te
         raise ValueError(f"sigma must be > 0, got {sigma!r}")
     if mu.dim() != 3:
         raise ValueError(f"mu must be [B, H, W], got shape {tuple(mu.shape)}")
+    if target not in SG_TARGETS:
+        raise ValueError(f"target must be one of {list(SG_TARGETS)}, got {target!r}")
     mu = _safe_mu(mu.float() if not mu.is_floating_point() else mu)
-    d = _bin_positions(num_bins, mu) - mu.unsqueeze(1)
+    if target == "unbiased":
+        mu = unbiased_center(mu, num_bins, sigma).to(mu.dtype)
     # Normalising with a log-sum-exp keeps q well defined even far outside the range.
-    return torch.softmax(-(d * d) / (2.0 * sigma * sigma), dim=1)
+    return torch.softmax(_gaussian_logits(mu, num_bins, sigma), dim=1)
+
+
+def target_mean(q: torch.Tensor) -> torch.Tensor:
+    """The mean bin coordinate ``sum_i q_i i`` of distributions ``[B, bins, H, W]`` -> ``[B, H, W]``."""
+    return (q * _bin_positions(q.shape[1], q)).sum(dim=1)
+
+
+@torch.no_grad()
+def unbiased_center(mu: torch.Tensor, num_bins: int, sigma: float, max_iter: int = 30) -> torch.Tensor:
+    """The centre ``c`` whose normalised sampled Gaussian (:func:`sampling_gaussian` at ``c``) has mean ``mu``.
+
+    The mean ``m(c) = sum_i q_i(c) i`` is strictly increasing in ``c``: ``dm/dc = Var_q(i) / sigma^2`` (the
+    derivative of ``log q_i`` is ``(i - m) / sigma^2``), and it runs from bin 0 (``c -> -inf``) to bin
+    ``N - 1`` (``c -> +inf``). So every ``mu`` strictly inside ``(0, N - 1)`` has exactly one centre. ``mu``
+    outside ``[0, N - 1]`` cannot be reached: it is clamped into ``[eps, N - 1 - eps]`` first, ``eps = 1e-6``
+    bins (an end bin's target is then the one-sided Gaussian whose mean is ``1e-6`` bins inside that end).
+
+    The solve, per pixel and vectorised, starts at ``c = mu`` and takes Newton steps on the *logit* of the
+    mean's place in the range, ``h(c) = log(m / (N - 1 - m)) - log(mu / (N - 1 - mu))``, with
+    ``h'(c) = Var_q / sigma^2 * (1 / m + 1 / (N - 1 - m))``. In the interior this is Newton on
+    ``m(c) - mu`` up to a smooth monotone change of variable (quadratic convergence from the sampled
+    target's bias of <= 2.26e-2 bins at ``sigma = 0.5``: 2-3 steps); near the ends, where ``m`` approaches
+    its limit exponentially in ``c`` and plain Newton would creep by ``~sigma^2`` per step, ``h`` stays close
+    to linear in ``c``. Every step is safeguarded by a bracket ``[lo, hi]`` that holds the root (a bisection
+    replaces any step leaving it), so the solve cannot diverge. It stops when every pixel's ``|m - mu|``
+    is below ``1e-12`` bins (float64) / ``1e-6`` (float32), when the bracket or every step has shrunk to the
+    float resolution of ``c`` (in float32 that resolution, ~1.5e-5 at bin 200, and the rounding of the
+    softmax bound the error at a few 1e-5 bins), or after ``max_iter`` steps (float64: ~5 steps at
+    ``sigma >= 0.5``, ~12 at ``sigma = 0.3`` where the mean is a near-staircase in ``c``).
+
+    Args:
+        mu: ``[B, H, W]`` target means in bin coordinates (non-finite entries are treated as 0: mask them).
+        num_bins: number of bins ``N``.
+        sigma: width in bins, ``> 0``.
+        max_iter: the most steps.
+
+    Returns:
+        ``[B, H, W]`` centres, float64 for float64 ``mu`` and float32 otherwise; no gradient.
+    """
+    if not sigma > 0:
+        raise ValueError(f"sigma must be > 0, got {sigma!r}")
+    if mu.dim() != 3:
+        raise ValueError(f"mu must be [B, H, W], got shape {tuple(mu.shape)}")
+    work = torch.float64 if mu.dtype == torch.float64 else torch.float32
+    mu = _safe_mu(mu.to(work))
+    if num_bins < 2:  # one bin: the target is that bin whatever the centre
+        return torch.zeros_like(mu)
+    info = torch.finfo(work)
+    tol = 1e-12 if work == torch.float64 else 1e-6
+    eps = 1e-6
+    last = float(num_bins - 1)
+    mu = mu.clamp(0.0, last)
+    lower = mu.clamp_min(eps)  # the goal's distance from bin 0 (> 0)
+    upper = (last - mu).clamp_min(eps)  # the goal's distance from bin N - 1 (> 0)
+    near_bottom = (lower <= 2.0) & (lower <= upper)
+    near_top = (upper <= 2.0) & ~near_bottom
+    s2 = sigma * sigma
+    # A bracket of every root: the root for a goal eps above bin 0 is c ~ 1/2 + sigma^2 log(eps) (the
+    # two-bin tail), well above -width; symmetrically at the top.
+    width = 2.0 + 4.0 * sigma + 2.0 * s2 * math.log(1.0 / eps)
+    lo = torch.full_like(mu, -width)
+    hi = torch.full_like(mu, last + width)
+    idx = _bin_positions(num_bins, mu)
+    c = mu.clone()
+    for _ in range(max_iter):
+        q = torch.softmax(_gaussian_logits(c, num_bins, sigma), dim=1)
+        above0 = (q * idx).sum(dim=1)  # m - 0: all terms >= 0, accurate near bin 0
+        below_last = (q * (last - idx)).sum(dim=1)  # N - 1 - m: accurate near the top
+        shift = (q * (idx - c.unsqueeze(1))).sum(dim=1)  # m - c: accurate where c is close to m
+        # r = m - goal, each way computed where it is accurate (the interior goal is mu itself)
+        r = torch.where(near_bottom, above0 - lower, torch.where(near_top, upper - below_last, shift + (c - mu)))
+        resolution = 2.0 * info.eps * (1.0 + c.abs())  # ~1-2 ulps of c
+        done = (r.abs() <= tol) | ((hi - lo) <= resolution)
+        if bool(done.all()):
+            break
+        lo = torch.where(r < 0, torch.maximum(lo, c), lo)
+        hi = torch.where(r > 0, torch.minimum(hi, c), hi)
+        m = torch.where(above0 <= below_last, above0, last - below_last)
+        var = (q * (idx - m.unsqueeze(1)).square()).sum(dim=1)
+        a = above0.clamp_min(info.tiny)
+        b = below_last.clamp_min(info.tiny)
+        x_lo, x_hi = r / lower, -r / upper  # m / goal - 1 and (N - 1 - m) / (N - 1 - goal) - 1
+        h = (torch.where(x_lo > -0.5, torch.log1p(x_lo.clamp_min(-0.5)), torch.log(a) - torch.log(lower))
+             - torch.where(x_hi > -0.5, torch.log1p(x_hi.clamp_min(-0.5)), torch.log(b) - torch.log(upper)))
+        delta = h / (var / s2 * (1.0 / a + 1.0 / b))
+        done = done | (delta.abs() <= 0.5 * resolution)  # the Newton step is below the float resolution
+        if bool(done.all()):
+            break
+        newton = c - delta
+        ok = torch.isfinite(newton) & (newton > lo) & (newton < hi)
+        c = torch.where(done, c, torch.where(ok, newton, 0.5 * (lo + hi)))
+    return c
 
 
 def laplacian_target(mu: torch.Tensor, num_bins: int, b: float) -> torch.Tensor:
@@ -131,7 +242,8 @@ def head_loss(config: "SGConfig", head: "Regression", gt: torch.Tensor, mask: to
     """The configured loss of one head.
 
     Args:
-        config: picks ``loss``, ``sigma``, ``sg_lambda``, ``laplace_b`` and the bin convention.
+        config: picks ``loss``, ``sigma``, ``sg_lambda``, ``laplace_b``, ``sg_target`` (the Sampling-Gaussian
+            target of ``"sg"``, ``"l1"`` and ``"ce"``: ``"sampled"`` or ``"unbiased"``) and the bin convention.
         head: the head's :class:`~sg_stereo.ops.Regression` (distribution over bins at full resolution).
         gt: ground-truth disparity in pixels ``[B, H, W]``.
         mask: bool ``[B, H, W]`` from :func:`valid_mask`.
@@ -144,13 +256,14 @@ def head_loss(config: "SGConfig", head: "Regression", gt: torch.Tensor, mask: to
         return smooth_l1_loss(head.disparity if disparity is None else disparity, gt, mask)
     num_bins = head.probability.shape[1]
     mu = disparity_to_bin(gt, config.d_ext, config.interpolation)
+    target = getattr(config, "sg_target", "sampled")
     if config.loss in ("sg", "l1"):
-        q = sampling_gaussian(mu, num_bins, config.sigma)
+        q = sampling_gaussian(mu, num_bins, config.sigma, target)
         return sg_loss(head.probability, q, mask, config.sg_lambda if config.loss == "sg" else 0.0)
     if config.loss in ("ce", "laplacian_ce") and head.log_probability is None:
         raise ValueError("cross-entropy losses need the head's log-probability: regress(..., with_log_probability=True)")
     if config.loss == "ce":
-        return cross_entropy_loss(head.log_probability, sampling_gaussian(mu, num_bins, config.sigma), mask)
+        return cross_entropy_loss(head.log_probability, sampling_gaussian(mu, num_bins, config.sigma, target), mask)
     if config.loss == "laplacian_ce":
         return cross_entropy_loss(head.log_probability, laplacian_target(mu, num_bins, config.laplace_b), mask)
     raise ValueError(f"unknown loss {config.loss!r}")  # pragma: no cover - SGConfig validates

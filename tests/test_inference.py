@@ -384,8 +384,8 @@ def test_bad_options(cheap):
         StereoPredictor(cheap, batch_size=0)
     with pytest.raises(TypeError, match="model must be an SGStereoModel"):
         StereoPredictor(nn.Linear(2, 2))
-    with pytest.raises(TypeError, match="needs model="):
-        predict(GOOD, GOOD, model=None)
+    with pytest.raises(ValueError, match="needs model= the path of an exported .onnx file"):
+        StereoPredictor(None, backend="onnxruntime")
 
 
 # ---------------------------------------------------------------------------------- pipeline

@@ -72,7 +72,6 @@ def test_model_directory_without_config(images, tmp_path):
 @pytest.mark.parametrize(
     "extra, fragments",
     [
-        ([], ["--model"]),  # required option missing
         (["--model", "{model}", "--focal", "700"], ["--focal and --baseline must be given together"]),
         (["--model", "{model}", "--focal", "-1", "--baseline", "0.5"], ["--focal must be a positive number"]),
         (["--model", "{model}", "--batch-size", "0"], ["--batch-size must be at least 1"]),

@@ -53,7 +53,7 @@ def splat_occluded(disp: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("seed", range(6))
 def test_warping_right_by_gt_reproduces_left(seed):
-    p = render_pair(H, W, MAX_DISP, seed=seed)
+    p = render_pair(H, W, MAX_DISP, seed=seed, textures="procedural", photometric=False)
     assert p.left.shape == (H, W, 3)
     assert p.left.dtype == np.uint8
     assert p.disparity.dtype == np.float32

@@ -342,11 +342,17 @@ def test_main_job_defaults():
     assert (cfg.backbone, cfg.dataset, cfg.loss, cfg.output_dir) == ("msnet2d", "synthetic", "sg", "outputs/sg-msnet2d-synthetic")
     assert cfg.max_steps is None
     assert cfg.epochs is None
+    assert cfg.head_init_scale is None  # the official initialisation unless a preset asks otherwise
     assert MAIN_JOB_STEPS > 0
     preset = TrainingConfig.from_yaml(REPO_ROOT / "configs" / "synthetic_sg_msnet2d.yaml")
     assert preset.max_steps == MAIN_JOB_STEPS
-    assert {**preset.to_dict(), "max_steps": None, "max_disp": None} == cfg.to_dict()  # the preset is the main job
+    assert {**preset.to_dict(), "max_steps": None, "max_disp": None} == cfg.to_dict()  # the preset is the defaults
     assert preset.sg_config().to_dict() == cfg.sg_config().to_dict()
+    # `make train` (the main job) runs the GwcNet-g preset: the same data protocol, a network that matches
+    main_job = TrainingConfig.from_yaml(REPO_ROOT / "configs" / "synthetic_sg_gwcnet-g.yaml")
+    assert "--config configs/synthetic_sg_gwcnet-g.yaml" in (REPO_ROOT / "Makefile").read_text()
+    assert (main_job.backbone, main_job.loss, main_job.max_steps, main_job.head_init_scale) == ("gwcnet-g", "sg", MAIN_JOB_STEPS, 0.1)
+    main_job.validate()
 
 
 def test_flags_override_yaml(tmp_path):

@@ -3,6 +3,7 @@
 One pair::
 
     sg-stereo predict left.png right.png --model outputs/msnet2d-sg -o predictions
+    sg-stereo predict left.png right.png                 # the shipped default model
 
 writes ``predictions/left_disp.pfm`` (float32 disparity), ``left_disp.png`` (KITTI 16-bit PNG,
 ``round(d * 256)``, 0 = invalid) and ``left_disp_color.png`` (coloured map); with ``--uncertainty``
@@ -61,7 +62,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = _Parser(prog="sg-stereo predict", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("left", help="left image, or a folder of left images")
     p.add_argument("right", help="right image, or a folder of right images (same file names)")
-    p.add_argument("--model", required=True, help="a save_pretrained directory (or Hub id) of an SGStereoModel, or an exported .onnx file")
+    p.add_argument("--model", default=None, help="a save_pretrained directory (or Hub id) of an SGStereoModel, or an exported .onnx file "
+                   "(default: the shipped model, pretrained/ in the repository, or $SG_STEREO_DEFAULT_MODEL)")
     p.add_argument("-o", "--output", default="predictions", help="output folder (default: ./predictions)")
     p.add_argument("--uncertainty", action="store_true", help="also write the uncertainty (std of the distribution, px)")
     p.add_argument("--focal", type=float, default=None, help="focal length in pixels (with --baseline: write depth)")
@@ -297,6 +299,13 @@ def run_predict(argv=None) -> int:
     """Run the command line; argument errors raise :class:`UsageError` (a ``SystemExit``)."""
     args = parse_args(argv)
     pairs = list_pairs(Path(args.left), Path(args.right))
+    if args.model is None:  # the shipped default model
+        from sg_stereo.pretrained import default_model_path
+
+        try:
+            args.model = default_model_path()
+        except FileNotFoundError as exc:
+            raise UsageError(str(exc)) from None
     check_model(args.model)
     check_output(args.output)
     predictor = load_predictor(args)

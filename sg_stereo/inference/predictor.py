@@ -58,7 +58,9 @@ class StereoPredictor:
 
     Args:
         model: an :class:`~sg_stereo.SGStereoModel`, or a ``save_pretrained`` directory (or Hub id) to
-            load one from.
+            load one from; ``None`` (default): the shipped default model
+            (:func:`sg_stereo.pretrained.default_model_path`; a ``FileNotFoundError`` says how to get it
+            when it is not installed).
         device: where to run (default: the model's device for a model object; ``cuda`` if available,
             else ``cpu``, for a directory). A model object is moved there (``Module.to`` is in place).
         dtype: run the network in this dtype (e.g. ``torch.float16`` / ``torch.bfloat16`` on a GPU, or
@@ -83,7 +85,7 @@ class StereoPredictor:
 
     def __init__(
         self,
-        model: SGStereoModel | str | os.PathLike,
+        model: SGStereoModel | str | os.PathLike | None = None,
         device: str | torch.device | None = None,
         dtype: torch.dtype | str | None = None,
         batch_size: int = 1,
@@ -99,6 +101,12 @@ class StereoPredictor:
         auto = dtype == "auto"
         dtype = None if auto else _resolve_dtype(dtype)
         self.batch_size = _check_batch_size(batch_size)
+        if model is None:
+            if backend == "onnxruntime":
+                raise ValueError("backend='onnxruntime' needs model= the path of an exported .onnx file")
+            from ..pretrained import default_model_path
+
+            model = default_model_path()
         if backend == "onnxruntime":
             from .onnx_backend import OnnxStereoModel
 
@@ -304,7 +312,7 @@ class StereoPredictor:
 def predict(
     left: ImageInput | Sequence[ImageInput],
     right: ImageInput | Sequence[ImageInput],
-    model: SGStereoModel | str | os.PathLike,
+    model: SGStereoModel | str | os.PathLike | None = None,
     *,
     device: str | torch.device | None = None,
     dtype: torch.dtype | str | None = None,
@@ -315,11 +323,10 @@ def predict(
     """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize).predict(left, right, **options)``.
 
     ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``
-    (see :meth:`StereoPredictor.predict`). For many calls, build a :class:`StereoPredictor` once
-    (a directory is loaded on every ``predict`` call).
+    (see :meth:`StereoPredictor.predict`). ``model=None`` (default) uses the shipped default model
+    (:mod:`sg_stereo.pretrained`). For many calls, build a :class:`StereoPredictor` once (a directory is
+    loaded on every ``predict`` call).
     """
-    if model is None:
-        raise TypeError("predict() needs model=: an SGStereoModel or a save_pretrained directory")
     predictor = StereoPredictor(model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode,
                                 backend=backend, optimize=optimize)
     return predictor.predict(left, right, **options)

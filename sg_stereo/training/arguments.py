@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import typing
 from dataclasses import dataclass, field
@@ -50,6 +51,14 @@ class TrainingConfig:
     sg_lambda: float = field(default=0.5, metadata=_help("weight of the cosine term of the SG loss"))
     model_kwargs: dict = field(default_factory=dict, metadata=_help(
         "further SGConfig fields as JSON, e.g. '{\"train_iters\": 8}'"))
+    head_init_scale: Optional[float] = field(default=None, metadata=_help(
+        "fresh models only: multiply the initial weights of the layers that produce the logits (the one-channel "
+        "classifier convolutions) by this factor and zero their biases, so that training starts from wide, "
+        "unsaturated distributions (e.g. 0.1); default: the official initialisation"))
+    warmup_loss: Optional[str] = field(default=None, metadata=_help(
+        f"loss of the first warmup_loss_steps steps ({', '.join(LOSS_NAMES)}), e.g. smooth_l1 before SG; the "
+        "saved model keeps --loss"))
+    warmup_loss_steps: int = field(default=0, metadata=_help("optimiser steps trained with warmup_loss"))
     init_from: Optional[str] = field(default=None, metadata=_help(
         "initial weights: a save_pretrained directory (or Hub id) or an official checkpoint file (.tar/.pth/.ckpt/.safetensors)"))
 
@@ -70,6 +79,13 @@ class TrainingConfig:
     synthetic_size: list[int] = field(default_factory=lambda: [96, 192], metadata=_help("synthetic: image size H W"))
     synthetic_max_disp: int = field(default=64, metadata=_help("synthetic: largest disparity of the generated scenes"))
     synthetic_seed: int = field(default=0, metadata=_help("synthetic: generator seed"))
+    synthetic_textures: str = field(default="mixed", metadata=_help(
+        "synthetic: textures of the scenes: mixed (photographs shipped by scikit-image and procedural ones), "
+        "natural or procedural"))
+    synthetic_photometric: bool = field(default=True, metadata=_help(
+        "synthetic: lighting/colour differences between the views, noise and blur"))
+    synthetic_workers: Optional[int] = field(default=None, metadata=_help(
+        "synthetic: processes rendering the set (default: one per CPU core); the set does not depend on it"))
     crop_size: list[int] = field(default_factory=lambda: [64, 128], metadata=_help("random training crop H W"))
     augment: str = field(default="crop", metadata=_help(
         "augmentation: crop (random crop only: PSMNet/GwcNet/MSNet protocol), color (+ colour jitter), igev (IGEV-Stereo's)"))
@@ -95,6 +111,10 @@ class TrainingConfig:
     seed: int = field(default=1, metadata=_help("seed of the initialisation, shuffling and augmentation"))
     ddp_find_unused_parameters: bool = field(default=False, metadata=_help("DDP find_unused_parameters"))
     cpu: bool = field(default=False, metadata=_help("force the CPU even when an accelerator is present"))
+    channels_last: bool = field(default=False, metadata=_help(
+        "store the convolutions channels-last during training: same results up to float rounding; "
+        "benchmarks/training_speed.py measures 0.84x the step time for MSNet2D at 64x128, batch 4, but 1.07x for "
+        "GwcNet-g at 256x512, so it is off by default"))
     threads: Optional[int] = field(default=None, metadata=_help("torch.set_num_threads for this process"))
     detect_anomaly: bool = field(default=False, metadata=_help(
         "torch.autograd.set_detect_anomaly and a finite-loss check on every step (slow: one host sync per step)"))
@@ -152,6 +172,17 @@ class TrainingConfig:
         for name in ("batch_size", "grad_accum", "logging_every", "synthetic_pairs"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"TrainingConfig.{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.synthetic_textures not in ("mixed", "natural", "procedural"):
+            raise ValueError(f"TrainingConfig.synthetic_textures must be one of ['mixed', 'natural', 'procedural'], "
+                             f"got {self.synthetic_textures!r}")
+        if self.warmup_loss is not None and self.warmup_loss not in LOSS_NAMES:
+            raise ValueError(f"TrainingConfig.warmup_loss must be one of {list(LOSS_NAMES)}, got {self.warmup_loss!r}")
+        if self.warmup_loss_steps < 0:
+            raise ValueError(f"TrainingConfig.warmup_loss_steps must be >= 0, got {self.warmup_loss_steps!r}")
+        if self.warmup_loss_steps and self.warmup_loss is None:
+            raise ValueError("TrainingConfig.warmup_loss_steps is set but warmup_loss is not")
+        if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
+            raise ValueError(f"TrainingConfig.head_init_scale must be a finite number >= 0, got {self.head_init_scale!r}")
         if self.num_workers < 0:
             raise ValueError(f"TrainingConfig.num_workers must be >= 0, got {self.num_workers!r}")
         for name in ("crop_size", "synthetic_size"):

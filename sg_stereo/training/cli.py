@@ -37,5 +37,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f"({result['wall_seconds']:.0f} s in all, {result['train_seconds']:.0f} s training)")
         print(f"held-out EPE before training: {epe(result['initial_metrics'])}")
         print(f"held-out EPE after training:  {epe(result['metrics'])}")
+        constant = (result.get("constant_prediction") or {}).get("all")
+        if constant:
+            print(f"a constant prediction ({constant['value']:.2f} px, the training median): {epe(constant)}")
         sys.stdout.flush()
     return 0

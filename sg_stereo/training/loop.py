@@ -34,6 +34,8 @@ def train(cfg: TrainingConfig) -> dict[str, Any]:
     window = LossWindow(acc.device)
     while state.step < run.total_steps:
         for batch in run.batches():
+            if cfg.warmup_loss_steps:  # the loss is read from the config at every forward
+                run.unwrapped.config.loss = cfg.warmup_loss if state.step < cfg.warmup_loss_steps else cfg.loss
             with acc.accumulate(model):
                 loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"]).loss
                 if cfg.detect_anomaly and not loss.isfinite().item():  # a host sync per step: only on request
@@ -97,14 +99,18 @@ def finish(run: Run, window: LossWindow, bar) -> dict[str, Any]:
     cfg, acc, state = run.cfg, run.accelerator, run.state
     if bar is not None:
         bar.close()
+    run.unwrapped.config.loss = cfg.loss  # after a warm-up loss: the model keeps (and saves) its own loss
     state.train_seconds += time.perf_counter() - window.t0 if window.batches else 0.0
     if run.checkpoint_every and state.step % run.checkpoint_every != 0 and state.step > (run.resumed_step or 0):
         run.checkpoint()
     final = state.last_metrics = run.evaluate("final")
+    constant = run.constant_prediction() if run.is_main else None
     ranks = _rank_report(run)
     extra = {"train_seconds": round(state.train_seconds, 2), "num_processes": acc.num_processes,
              "total_steps": run.total_steps, "final_loss": run.last_loss,
              "epochs_done": round(state.epoch + state.batch_in_epoch / run.batches_per_epoch, 3)}
+    if constant is not None:
+        extra["constant_prediction"] = constant
     card = run.write_model(final, extra)
     output_dir = Path(cfg.output_dir)
     if run.is_main:
@@ -119,6 +125,7 @@ def finish(run: Run, window: LossWindow, bar) -> dict[str, Any]:
     result = {
         "output_dir": str(output_dir), "step": state.step, "epoch": state.epoch, "total_steps": run.total_steps,
         "metrics": final, "initial_metrics": state.initial_metrics, "final_loss": run.last_loss,
+        "constant_prediction": constant,
         "train_seconds": state.train_seconds, "wall_seconds": time.perf_counter() - run.t_start,
         "resumed_from": str(run.resume_from) if run.resume_from else None, "resumed_step": run.resumed_step,
         "num_processes": acc.num_processes, "parameters_in_sync": ranks["in_sync"], "is_main_process": run.is_main,

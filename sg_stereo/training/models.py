@@ -26,7 +26,11 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
     config = cfg.sg_config()
     src = cfg.init_from
     if not src:
-        return SGStereoModel(config)
+        model = SGStereoModel(config)
+        if cfg.head_init_scale is not None:
+            names = scale_logit_layers(model, cfg.head_init_scale)
+            logger.info("head_init_scale %g: rescaled %s", cfg.head_init_scale, ", ".join(names))
+        return model
     path = Path(src)
     if path.is_dir() or (not path.exists() and re.fullmatch(r"[\w.-]+/[\w.-]+", src)):
         logger.info("initialising from the save_pretrained model %s", src)
@@ -38,6 +42,28 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
         sg = {k: v for k, v in config.to_dict().items() if k in _sg_fields()}
         return from_official(cfg.backbone, load_checkpoint_file(path), **sg)
     raise FileNotFoundError(f"init_from: {src} is neither a model directory nor a checkpoint file")
+
+
+def logit_layers(model: torch.nn.Module) -> dict[str, torch.nn.Module]:
+    """The layers that produce a backbone's logits: its one-channel classifier convolutions (each head's
+    last ``Conv3d``/``Conv2d`` with one output channel; IGEV's GRU disparity head, which predicts disparity
+    updates, not logits, is left out)."""
+    return {name: m for name, m in model.named_modules()
+            if isinstance(m, (torch.nn.Conv2d, torch.nn.Conv3d)) and m.out_channels == 1 and "update_block" not in name}
+
+
+@torch.no_grad()
+def scale_logit_layers(model: torch.nn.Module, scale: float) -> list[str]:
+    """Multiply the weights of :func:`logit_layers` by ``scale`` and zero their biases (a scale below 1 makes
+    the initial distributions wide instead of saturated one-hots). Returns the layers' names."""
+    layers = logit_layers(model)
+    if not layers:
+        raise ValueError(f"{type(model).__name__} has no one-channel classifier convolution to rescale")
+    for m in layers.values():
+        m.weight.mul_(scale)
+        if m.bias is not None:
+            m.bias.zero_()
+    return list(layers)
 
 
 def build_optimizer(cfg: TrainingConfig, model: torch.nn.Module) -> torch.optim.Optimizer:

@@ -90,6 +90,21 @@ class Run:
         self.accelerator.wait_for_everyone()
         return card
 
+    def constant_prediction(self) -> Optional[dict]:
+        """The held-out scores of one constant disparity, the training ground truth's median (at most 100
+        training pairs read): what the model must beat to have learnt matching, not only the prior."""
+        if self.eval_set is None:
+            return None
+        from ..evaluation import constant_prediction, median_disparity
+
+        value = median_disparity(self.loader.dataset.base, max_images=100)
+        summary = constant_prediction(self.eval_set, value, max_images=self.cfg.eval_max_pairs)
+        logger.info("constant prediction %.2f px (training median): held-out EPE %.3f px, D1 %.2f %%", value,
+                    summary["all"]["epe"], summary["all"]["d1"])
+        self.run_log.log({"step": self.state.step, "event": "constant_prediction", "value": value,
+                          **{f"eval/{k}": v for k, v in summary["all"].items()}})
+        return summary
+
     def checkpoint(self) -> None:
         path = save_checkpoint(self.accelerator, self.state, self.total_steps, self.cfg.to_dict())
         self.run_log.log({"step": self.state.step, "event": "checkpoint", "path": str(path)})
@@ -163,6 +178,10 @@ def start_run(cfg: TrainingConfig) -> Run:
     eval_set = held_out_set(cfg, eval_split, model_config.max_disp) if eval_split else None
     loader = training_loader(cfg, train_set, pin_memory=accelerator.device.type == "cuda")
     model = build_model(cfg)
+    if cfg.channels_last:
+        from ..optimization import use_channels_last
+
+        use_channels_last(model)
     optimizer = build_optimizer(cfg, model)
     model, optimizer, loader = accelerator.prepare(model, optimizer, loader)
     batches_per_epoch = len(loader)

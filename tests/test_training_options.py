@@ -1,0 +1,129 @@
+"""Training options of the CPU recipe: head_init_scale, a warm-up loss, channels-last training, and the
+constant-prediction reference written beside the held-out metrics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sg_stereo import SGConfig, SGStereoModel
+from sg_stereo.data import generate_synthetic_sceneflow
+from sg_stereo.evaluation import constant_prediction, median_disparity
+from sg_stereo.training import TrainingConfig, train
+from sg_stereo.training.models import logit_layers, scale_logit_layers
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    path = tmp_path_factory.mktemp("synthetic") / "small"
+    generate_synthetic_sceneflow(path, num_pairs=6, num_test=2, height=48, width=96, max_disp=32, seed=4,
+                                 passes=("finalpass",), progress=False, workers=1)
+    return path
+
+
+def tiny(output_dir: Path, data_root: Path, **overrides) -> TrainingConfig:
+    values = dict(backbone="gwcnet-g", dataset="synthetic", data_root=str(data_root), max_disp=32, synthetic_max_disp=32,
+                  crop_size=(32, 64), batch_size=2, max_steps=2, lr=1e-3, output_dir=str(output_dir),
+                  checkpoint_every="0", logging_every=1, progress_bar=False, report_to="jsonl", num_workers=0, seed=7,
+                  threads=1)
+    values.update(overrides)
+    return TrainingConfig(**values)
+
+
+def step_losses(output_dir: Path) -> dict[int, float]:
+    records = [json.loads(line) for line in (output_dir / "logs" / "train_log.jsonl").read_text().splitlines()]
+    return {r["step"]: r["loss"] for r in records if "loss" in r}
+
+
+@pytest.mark.parametrize("backbone, expected", [
+    ("gwcnet-g", ["backbone.classif0.2", "backbone.classif1.2", "backbone.classif2.2", "backbone.classif3.2"]),
+    ("psmnet", ["backbone.classif1.2", "backbone.classif2.2", "backbone.classif3.2"]),
+    ("igev", ["backbone.classifier"]),
+])
+def test_logit_layers_are_the_one_channel_classifiers(backbone, expected):
+    model = SGStereoModel(SGConfig(backbone=backbone, max_disp=32))
+    assert list(logit_layers(model)) == expected
+
+
+def test_head_init_scale_widens_the_initial_distributions():
+    torch.manual_seed(0)
+    x = torch.rand(2, 3, 32, 64) * 2 - 1
+    entropies = {}
+    for scale in (1.0, 0.1):
+        torch.manual_seed(1)
+        model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=32)).train()
+        before = {n: m.weight.detach().clone() for n, m in logit_layers(model).items()}
+        scale_logit_layers(model, scale)
+        for name, layer in logit_layers(model).items():
+            torch.testing.assert_close(layer.weight, before[name] * scale)
+            assert layer.bias is None or not layer.bias.any()
+        with torch.no_grad():
+            p = model(x, x.roll(-3, 3)).probability
+        entropies[scale] = float(-(p * p.clamp_min(1e-12).log()).sum(1).mean())
+    uniform = float(np.log(SGConfig(backbone="gwcnet-g", max_disp=32).num_bins))
+    assert entropies[0.1] > 0.8 * uniform  # nearly uniform at the start
+    assert entropies[1.0] < entropies[0.1] - 0.3  # the official initialisation is peaked
+
+
+def test_validation_of_the_new_options(tmp_path, small_set):
+    for bad, match in ((dict(warmup_loss="nope", warmup_loss_steps=1), "warmup_loss must be one of"),
+                       (dict(warmup_loss_steps=3), "warmup_loss_steps is set but warmup_loss is not"),
+                       (dict(head_init_scale=-1.0), "head_init_scale must be a finite number"),
+                       (dict(synthetic_textures="photos"), "synthetic_textures must be one of")):
+        with pytest.raises(ValueError, match=match):
+            tiny(tmp_path, small_set, **bad).validate()
+
+
+def test_warmup_loss_trains_the_first_steps_with_it_and_saves_the_model_loss(tmp_path, small_set):
+    torch.set_num_threads(1)
+    warm = train(tiny(tmp_path / "warm", small_set, loss="sg", warmup_loss="smooth_l1", warmup_loss_steps=1,
+                      max_steps=2, eval_split="none"))
+    plain = train(tiny(tmp_path / "plain", small_set, loss="smooth_l1", max_steps=1, eval_split="none"))
+    sg = train(tiny(tmp_path / "sg", small_set, loss="sg", max_steps=1, eval_split="none"))
+    first = step_losses(tmp_path / "warm")[1]
+    assert first == pytest.approx(step_losses(tmp_path / "plain")[1], rel=1e-6)  # step 1: the smooth-L1 loss
+    assert first != pytest.approx(step_losses(tmp_path / "sg")[1], rel=1e-3)
+    assert warm["step"] == 2 and plain["step"] == 1 and sg["step"] == 1
+    saved = json.loads((tmp_path / "warm" / "config.json").read_text())
+    assert saved["loss"] == "sg"  # the model keeps its own loss
+
+
+def test_channels_last_training_saves_a_loadable_model(tmp_path, small_set):
+    torch.set_num_threads(1)
+    train(tiny(tmp_path / "cl", small_set, backbone="msnet2d", channels_last=True, eval_split="none"))
+    train(tiny(tmp_path / "plain", small_set, backbone="msnet2d", eval_split="none"))
+    cl, plain = step_losses(tmp_path / "cl"), step_losses(tmp_path / "plain")
+    # the same network and batch in another memory layout (random-init MSNet2D amplifies float32 rounding)
+    assert cl[1] == pytest.approx(plain[1], rel=2e-3)
+    loaded = SGStereoModel.from_pretrained(tmp_path / "cl").eval()
+    assert all(p.is_contiguous() for p in loaded.parameters())  # saved and loaded in the plain layout
+    with torch.no_grad():
+        out = loaded(torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64))
+    assert torch.isfinite(out.disparity).all()
+
+
+def test_constant_prediction_by_hand():
+    gt = np.array([[1.0, 2.0, 3.0, 0.0], [4.0, 5.0, np.inf, 6.0]], dtype=np.float32)  # 0 and inf: no ground truth
+    dataset = [{"left": np.zeros((2, 4, 3), np.uint8), "right": np.zeros((2, 4, 3), np.uint8), "disparity": gt, "name": "a"}]
+    assert median_disparity(dataset) == pytest.approx(3.5)  # the median of 1..6
+    summary = constant_prediction(dataset, 3.5)["all"]
+    assert summary["epe"] == pytest.approx((2.5 + 1.5 + 0.5 + 0.5 + 1.5 + 2.5) / 6)
+    assert summary["bad1"] == pytest.approx(100 * 4 / 6)
+    assert summary["bad3"] == 0.0
+    assert summary["value"] == 3.5
+    with pytest.raises(ValueError, match="no sample of the dataset has ground truth"):
+        constant_prediction([{"left": dataset[0]["left"], "right": dataset[0]["right"]}], 1.0)
+
+
+def test_a_run_reports_the_constant_prediction(tmp_path, small_set):
+    torch.set_num_threads(1)
+    result = train(tiny(tmp_path / "run", small_set, max_steps=1))
+    constant = result["constant_prediction"]["all"]
+    assert constant["epe"] > 0 and 0 < constant["value"] < 32
+    saved = json.loads((tmp_path / "run" / "eval_results.json").read_text())
+    assert saved["constant_prediction"]["all"]["epe"] == constant["epe"]
+    assert "A constant prediction" in (tmp_path / "run" / "README.md").read_text()
