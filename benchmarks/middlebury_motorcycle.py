@@ -49,7 +49,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from a clone without installing
     sys.path.insert(0, str(REPO))
 
-from sg_stereo.metrics import image_metrics
+from sg_stereo.metrics import image_metrics  # noqa: E402  (after the path set-up above)
 
 METRICS = ("epe", "bad1", "bad2", "bad3", "d1")
 METRIC_HEADERS = {"epe": "EPE (px)", "bad1": "bad-1 (%)", "bad2": "bad-2 (%)", "bad3": "bad-3 (%)", "d1": "D1 (%)"}

@@ -493,12 +493,7 @@ def format_summary(result: dict[str, Any], pooled: bool = True) -> str:
     title = f"{result.get('model')} on {result.get('dataset') or 'dataset'}: {result.get('images')} pairs, {result.get('seconds_per_image', 0):.3f} s/pair"
     if not rows:
         return title + "\n(no ground truth: nothing scored)"
-    widths = [max(len(r[i]) for r in [header] + rows) for i in range(len(header))]
-    line = "  ".join(h.ljust(w) if i == 0 else h.rjust(w) for i, (h, w) in enumerate(zip(header, widths)))
-    out = [title, line, "-" * len(line)]
-    for r in rows:
-        out.append("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
-    return "\n".join(out)
+    return _table(title, header, rows)
 
 
 def _table(title: str, header: list[str], rows: list[list[str]]) -> str:

@@ -134,3 +134,28 @@ def torch_threads(n: int):
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def load_module(path: Path, name: str):
+    """Import a script that is not a package module (``benchmarks/*.py``, ``demo/app.py``) by its path."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses and pickling look the module up
+    spec.loader.exec_module(module)
+    return module
+
+
+def warp_right_to_left(right, disp):
+    """``right`` (``[H, W, 3]``) sampled at ``(x - disp, y)`` with linear interpolation along x: ``float32 [H, W, 3]``."""
+    import numpy as np
+
+    h, w = disp.shape
+    xs = np.arange(w)[None, :] - disp
+    x0 = np.clip(np.floor(xs).astype(np.int64), 0, w - 2)
+    f = np.clip(xs - x0, 0.0, 1.0)[..., None]
+    r = right.astype(np.float32)
+    rows = np.arange(h)[:, None]
+    return r[rows, x0] * (1 - f) + r[rows, x0 + 1] * f

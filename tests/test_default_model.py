@@ -7,7 +7,6 @@ each says how to get it.
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path

@@ -12,13 +12,13 @@ import importlib.util
 import os
 import shutil
 import socket
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import load_module
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
@@ -34,11 +34,7 @@ pytestmark = [
 
 
 def load_app():
-    spec = importlib.util.spec_from_file_location("sg_stereo_demo_app", REPO / "demo" / "app.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_module(REPO / "demo" / "app.py", "sg_stereo_demo_app")
 
 
 def free_port() -> int:

@@ -11,6 +11,7 @@ import pytest
 
 from sg_stereo.data import build_dataset, load_sceneflow, read_pfm
 from sg_stereo.data.synthetic import generate_synthetic_sceneflow, render_pair
+from helpers import warp_right_to_left
 
 H, W, MAX_DISP = 64, 128, 48
 
@@ -20,15 +21,6 @@ H, W, MAX_DISP = 64, 128, 48
 MAE_BOUND = 1.5
 
 
-def warp_right_to_left(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
-    """``right`` sampled at ``(x - disp, y)`` with linear interpolation: ``float32 [H, W, 3]``."""
-    h, w = disp.shape
-    xs = np.arange(w)[None, :] - disp
-    x0 = np.clip(np.floor(xs).astype(np.int64), 0, w - 2)
-    f = np.clip(xs - x0, 0.0, 1.0)[..., None]
-    r = right.astype(np.float32)
-    rows = np.arange(h)[:, None]
-    return r[rows, x0] * (1 - f) + r[rows, x0 + 1] * f
 
 
 def lr_consistent(disp: np.ndarray, disp_right: np.ndarray, tol: float = 0.5) -> np.ndarray:

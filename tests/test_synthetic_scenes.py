@@ -23,6 +23,8 @@ from sg_stereo.data.synthetic import (
     render_pair,
 )
 
+from helpers import warp_right_to_left
+
 H, W, MAX_DISP = 96, 192, 64
 
 # Mean / 99th percentile of |left - right warped by the ground truth| (grey levels 0..255, RGB mean) on
@@ -32,15 +34,6 @@ H, W, MAX_DISP = 96, 192, 64
 MEAN_BOUND, P99_BOUND = 2.0, 15.0
 
 
-def warp_right_to_left(right: np.ndarray, disp: np.ndarray) -> np.ndarray:
-    """``right`` sampled at ``(x - disp, y)``, linear interpolation along x: ``float32 [H, W, 3]``."""
-    h, w = disp.shape
-    xs = np.arange(w)[None, :] - disp
-    x0 = np.clip(np.floor(xs).astype(np.int64), 0, w - 2)
-    f = np.clip(xs - x0, 0.0, 1.0)[..., None]
-    r = right.astype(np.float32)
-    rows = np.arange(h)[:, None]
-    return r[rows, x0] * (1 - f) + r[rows, x0 + 1] * f
 
 
 def surface_edges(disp: np.ndarray, radius: int = 2) -> np.ndarray:
