@@ -44,30 +44,23 @@ def _grid(num_bins: int, dtype, n: int = 4001) -> torch.Tensor:
     return torch.linspace(MARGIN, num_bins - 1 - MARGIN, n, dtype=dtype).view(1, 1, -1)
 
 
+# (dtype, tolerance on q's sum, tolerance on the mean in bins): float32's resolution of the centre
+# (~1.5e-5 at bin 200) and of the softmax bound its error
+PRECISIONS = [(torch.float64, 1e-12, 1e-5), (torch.float32, 1e-5, 1e-4)]
+
+
+@pytest.mark.parametrize("dtype, sum_tol, mean_tol", PRECISIONS)
 @pytest.mark.parametrize("num_bins", [56, 224])  # bilinear (quarter bins) and trilinear (full bins) of max_disp 192
 @pytest.mark.parametrize("sigma", SIGMAS)
-def test_unbiased_mean_is_mu_over_the_whole_range_float64(sigma, num_bins):
-    mu = _grid(num_bins, torch.float64)
+def test_unbiased_mean_is_mu_over_the_whole_range(sigma, num_bins, dtype, sum_tol, mean_tol):
+    mu = _grid(num_bins, dtype)
     q = sampling_gaussian(mu, num_bins, sigma, target="unbiased")
-    assert q.dtype == torch.float64
+    assert q.dtype == dtype
     assert (q >= 0).all()
-    assert torch.allclose(q.sum(1), torch.ones_like(mu), atol=1e-12)
-    err = (target_mean(q) - mu).abs().max().item()
-    assert err < 1e-5
+    assert torch.allclose(q.sum(1), torch.ones_like(mu), atol=sum_tol)
+    assert (target_mean(q.double()) - mu.double()).abs().max().item() < mean_tol
     # the sampled target on the same grid is far off (end truncation), so the check has teeth
-    assert (target_mean(sampling_gaussian(mu, num_bins, sigma)) - mu).abs().max().item() > 0.1
-
-
-@pytest.mark.parametrize("num_bins", [56, 224])
-@pytest.mark.parametrize("sigma", SIGMAS)
-def test_unbiased_mean_float32(sigma, num_bins):
-    mu = _grid(num_bins, torch.float32)
-    q = sampling_gaussian(mu, num_bins, sigma, target="unbiased")
-    assert q.dtype == torch.float32
-    assert (q >= 0).all()
-    assert torch.allclose(q.sum(1), torch.ones_like(mu), atol=1e-5)
-    # float32's resolution of the centre (~1.5e-5 at bin 200) and of the softmax bound the error
-    assert (target_mean(q.double()) - mu.double()).abs().max().item() < 1e-4
+    assert (target_mean(sampling_gaussian(mu, num_bins, sigma).double()) - mu.double()).abs().max().item() > 0.1
 
 
 def test_sampled_bias_at_sigma_half_mid_bin():
