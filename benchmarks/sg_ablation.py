@@ -1,6 +1,6 @@
 """The paper's claims at an equal budget: SG against each backbone's own loss, and SG's ablations.
 
-    python benchmarks/sg_ablation.py --out outputs/sg_ablation              # the full run (about 3 h, 2 cores)
+    python benchmarks/sg_ablation.py --out outputs/sg_ablation              # the full run (about 2 h, 2 cores)
     python benchmarks/sg_ablation.py --out outputs/sg_ablation --dry-run    # list the runs and their flags
     python benchmarks/sg_ablation.py --quick --out /tmp/sg_ablation         # tiny, for the test suite
 
@@ -13,6 +13,8 @@ same steps, crops, batch, learning rate and seeds; only the loss settings differ
 * ``sg+head-init`` / ``baseline+head-init``: the same with the classifier weights scaled by 0.1 at
   initialisation (``--head-init-scale``, wide initial distributions instead of near one-hots);
 * ``sg+warmup``: SG after a smooth-L1 warm-up of a third of the steps (``--warmup-loss``);
+* ``sg+sigma-schedule``: SG with a target width decayed geometrically from 4 bins to 0.5 over the first
+  two thirds of the steps (``--sigma-start``, ``--sigma-schedule-steps``);
 * the ablations, each one change to ``--ablation-base`` (default ``sg+head-init``): sigma 0.3 / 1.0,
   lambda 0 / 1.0, ``d_ext 0``, trilinear, the CE and Laplacian-CE losses, the unbiased target.
 
@@ -22,7 +24,11 @@ at the planned step) is never rerun, an interrupted one resumes from its newest 
 ``--out``: ``runs/<backbone>/<variant>/seed<k>/`` (the training output), ``results.json`` (every run's
 final metrics and held-out curve), ``table.md`` (mean +- std over seeds of EPE, D1, bad-1 per backbone and
 variant, and SG's EPE ratio to the baseline) and ``curves.png`` (held-out EPE against step, one line per
-variant, the mean over seeds).
+variant, the mean over seeds). After training, every final model is scored once more on the held-out pairs
+with the predicted uncertainty's sparsification (AUSE), the multimodality of its distributions and the
+errors by ground-truth range (``runs/.../diagnostics.json``, a second table in ``table.md``;
+``--no-diagnostics`` skips it). ``benchmarks/sg_gradients.py`` adds the initial distributions and the
+gradient each head receives.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ import statistics
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Optional, Sequence
@@ -46,6 +53,8 @@ from learning_curves import read_curve  # noqa: E402
 BASELINE = {"loss": "smooth_l1", "interpolation": "trilinear", "d_ext": 0}
 SG = {"loss": "sg", "interpolation": "bilinear", "d_ext": 16, "sigma": 0.5, "sg_lambda": 0.5}
 HEAD_INIT = {"head_init_scale": 0.1}
+#: ``sg+sigma-schedule``: the target width at step 0 (bins), decayed to 0.5 over the first two thirds of the steps.
+SIGMA_START = 4.0
 
 #: One change each, applied on top of the ablation base.
 ABLATIONS = {
@@ -65,8 +74,8 @@ ABLATIONS = {
 class Budget:
     """What every run shares (the equal budget)."""
 
-    steps: int = 300
-    eval_every: int = 50
+    steps: int = 240
+    eval_every: int = 40
     pairs: int = 400
     test_pairs: int = 16
     size: tuple[int, int] = (96, 192)
@@ -98,6 +107,7 @@ def variants(ablation_base: str, steps: int) -> tuple[dict[str, dict], dict[str,
         "sg": dict(SG),
         "sg+head-init": {**SG, **HEAD_INIT},
         "sg+warmup": {**SG, "warmup_loss": "smooth_l1", "warmup_loss_steps": max(1, steps // 3)},
+        "sg+sigma-schedule": {**SG, "sigma_start": SIGMA_START, "sigma_schedule_steps": max(1, 2 * steps // 3)},
     }
     if ablation_base not in core:
         raise ValueError(f"--ablation-base must be one of {list(core)}, got {ablation_base!r}")
@@ -124,13 +134,18 @@ class Run:
 
 
 def plan(backbones: Sequence[str], seeds: Sequence[int], ablation_seeds: Sequence[int], core_names: Sequence[str],
-         ablation_names: Optional[Sequence[str]], ablation_base: str, budget: Budget) -> list[Run]:
+         ablation_names: Optional[Sequence[str]], ablation_base: str, budget: Budget,
+         remedies: Sequence[str] = ()) -> list[Run]:
+    """The runs: ``core_names`` on every backbone and seed, then ``remedies`` (further core variants) and the
+    ablations on the first backbone with ``ablation_seeds``."""
     core, ablations = variants(ablation_base, budget.steps)
-    unknown = [v for v in core_names if v not in core]
+    unknown = [v for v in [*core_names, *remedies] if v not in core]
     if unknown:
         raise ValueError(f"unknown variant(s) {unknown}; choose from {list(core)}")
     runs = [Run(b, v, s, {**budget.flags(), **core[v], "backbone": b, "seed": s})
             for b in backbones for v in core_names for s in seeds]
+    runs += [Run(backbones[0], v, s, {**budget.flags(), **core[v], "backbone": backbones[0], "seed": s})
+             for v in remedies if v not in core_names for s in ablation_seeds]
     chosen = list(ablations) if ablation_names is None else [a for a in ablations if a.split(", ", 1)[1] in ablation_names]
     runs += [Run(backbones[0], a, s, {**budget.flags(), **ablations[a], "backbone": backbones[0], "seed": s})
              for a in chosen for s in ablation_seeds]
@@ -161,7 +176,56 @@ def command(run: Run, root: Path) -> list[str]:
     return cmd
 
 
-def summarise(runs: list[Run], root: Path, steps: int) -> dict:
+def execute(run: Run, root: Path) -> tuple[int, float]:
+    """Train one run (``scripts/train.py`` in a subprocess, its output appended to ``<variant>/seed<k>.log``):
+    ``(exit status, seconds)``."""
+    t0 = time.perf_counter()
+    log = run.out_dir(root).parent / f"seed{run.seed}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f:
+        proc = subprocess.run(command(run, root), stdout=f, stderr=subprocess.STDOUT,
+                              env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    return proc.returncode, time.perf_counter() - t0
+
+
+def diagnose(run: Run, root: Path, steps: int) -> Optional[dict]:
+    """Confidence, multimodality and errors by range of a finished run's final model on its held-out pairs.
+
+    Scored by :func:`sg_stereo.evaluation.evaluate` (``confidence``, ``multimodality``, ``by_range``) on the
+    held-out set ``scripts/train.py`` scored; cached in the run's ``diagnostics.json``. ``None`` for an
+    unfinished run."""
+    cache = run.out_dir(root) / "diagnostics.json"
+    if cache.is_file():
+        return json.loads(cache.read_text())
+    if finished(run, root, steps) is None:
+        return None
+    import torch
+
+    from sg_stereo.evaluation import evaluate
+    from sg_stereo.training.arguments import config_from_args
+    from sg_stereo.training.held_out import held_out_set, held_out_split
+
+    if run.flags.get("threads"):
+        torch.set_num_threads(int(run.flags["threads"]))
+    cfg = config_from_args(command(run, root)[2:])
+    dataset = held_out_set(cfg, held_out_split(cfg), float(cfg.resolved_max_disp))
+    result = evaluate(str(run.out_dir(root)), dataset, dataset_name=cfg.dataset, by_range=True, confidence=True,
+                      multimodality=True)
+    conf, by_range = result["confidence"] or {}, result["by_range"]["all"]
+    record = {"epe": result["summary"]["all"]["epe"], "ause": conf.get("ause"), "ause_normalized": conf.get("ause_normalized"),
+              "multimodality": result["multimodality"]["mean"],
+              "by_range": {name: {"range": r["range"], "pixels": r["pixels"], "epe": r["epe"], "bad3": r["bad3"]}
+                           for name, r in by_range.items()}}
+    cache.write_text(json.dumps(record, indent=2) + "\n")
+    return record
+
+
+def _mean(values: list) -> Optional[float]:
+    values = [v for v in values if v is not None]
+    return statistics.fmean(values) if values else None
+
+
+def summarise(runs: list[Run], root: Path, steps: int, diagnostics: bool = False) -> dict:
     groups: dict[tuple[str, str], list[dict]] = {}
     for run in runs:
         res = finished(run, root, steps)
@@ -170,7 +234,8 @@ def summarise(runs: list[Run], root: Path, steps: int) -> dict:
         curve = read_curve(run.out_dir(root))
         groups.setdefault((run.backbone, run.variant), []).append(
             {"seed": run.seed, "metrics": res["metrics"], "curve": curve, "train_seconds": res.get("train_seconds"),
-             "constant_epe": ((res.get("constant_prediction") or {}).get("all") or {}).get("epe")})
+             "constant_epe": ((res.get("constant_prediction") or {}).get("all") or {}).get("epe"),
+             **({"diagnostics": diagnose(run, root, steps)} if diagnostics else {})})
     table = {}
     for (backbone, variant), items in groups.items():
         row = {"backbone": backbone, "variant": variant, "seeds": [i["seed"] for i in items]}
@@ -181,6 +246,12 @@ def summarise(runs: list[Run], root: Path, steps: int) -> dict:
         row["train_seconds"] = statistics.fmean([i["train_seconds"] or 0.0 for i in items])
         constants = [i["constant_epe"] for i in items if i["constant_epe"] is not None]
         row["constant_epe"] = constants[0] if constants else None
+        diags = [i["diagnostics"] for i in items if i.get("diagnostics")]
+        if diags:
+            row["diagnostics"] = {key: _mean([d[key] for d in diags]) for key in ("ause", "ause_normalized", "multimodality")}
+            row["diagnostics"]["by_range_epe"] = {name: _mean([d["by_range"][name]["epe"] for d in diags])
+                                                  for name in diags[0]["by_range"]}
+            row["diagnostics"]["by_range_edges"] = {name: r["range"] for name, r in diags[0]["by_range"].items()}
         table[f"{backbone} | {variant}"] = {**row, "runs": items}
     ratios = {}
     for backbone in {r.backbone for r in runs}:
@@ -211,11 +282,32 @@ def markdown(summary: dict, budget: Budget) -> str:
     if constants:
         lines += ["", "A constant prediction (the training median) scores " +
                   ", ".join(f"{b}: {e:.3f} px" for b, e in sorted(constants.items())) + " on the same held-out pairs."]
+    diag_rows = [row for row in summary["table"].values() if row.get("diagnostics")]
+    if diag_rows:
+        edges = diag_rows[0]["diagnostics"]["by_range_edges"]
+
+        def span(lo, hi):
+            return f"gt < {hi:g}" if lo is None else (f"gt >= {lo:g}" if hi is None else f"{lo:g} <= gt < {hi:g}")
+
+        def num(v, digits):
+            return "-" if v is None else f"{v:.{digits}f}"
+
+        lines += ["", "Final models on the held-out pairs (mean over seeds): AUSE of the predicted std (px; and divided by "
+                  "the EPE), the distribution's mass outside +-1 bin of its mode, and EPE by ground-truth range.", "",
+                  "| backbone | variant | AUSE (px) | AUSE / EPE | mass off the mode | " +
+                  " | ".join(f"EPE {span(*edges[n])}" for n in edges) + " |", "|---|---|---|---|---|" + "---|" * len(edges)]
+        for row in diag_rows:
+            d = row["diagnostics"]
+            lines.append(f"| {row['backbone']} | {row['variant']} | {num(d['ause'], 3)} | {num(d['ause_normalized'], 3)} | "
+                         f"{num(d['multimodality'], 3)} | " + " | ".join(num(d["by_range_epe"][n], 3) for n in edges) + " |")
     if summary["ratios"]:
-        lines += ["", "| EPE ratio (per seed, mean ± std) | value |", "|---|---|"]
+        lines += ["", "SG's held-out EPE divided by the baseline's, seed by seed (same seed, same data, same steps):", "",
+                  "| backbone | variant | EPE / baseline EPE (mean ± std) | per seed |", "|---|---|---|---|"]
         for name, r in summary["ratios"].items():
             if r["mean"] is not None:
-                lines.append(f"| {name} | {r['mean']:.3f} ± {r['std']:.3f} |")
+                backbone, variant = name.removesuffix(" / baseline").split(" | ", 1)
+                lines.append(f"| {backbone} | {variant} | {r['mean']:.3f} ± {r['std']:.3f} | "
+                             + ", ".join(f"{v:.3f}" for v in r["per_seed"]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -255,25 +347,38 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--backbones", nargs="+", default=["gwcnet-g", "msnet2d"])
     p.add_argument("--variants", nargs="+", default=["baseline", "sg", "sg+head-init"], help="SG-vs-baseline variants")
     p.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3])
+    p.add_argument("--remedies", nargs="*", default=["sg+warmup", "sg+sigma-schedule"],
+                   help="further variants run like the ablations (first backbone, --ablation-seeds)")
     p.add_argument("--ablations", nargs="*", default=None, help=f"ablation names (default: all of {list(ABLATIONS)})")
     p.add_argument("--ablation-base", default="sg+head-init")
     p.add_argument("--ablation-seeds", nargs="+", type=int, default=[1])
-    p.add_argument("--steps", type=int, default=None, help="optimiser steps per run (default 300)")
+    p.add_argument("--steps", type=int, default=None, help="optimiser steps per run (default 240)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: torch's)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="runs trained at once (each with --threads, default: the CPU count divided by --jobs); two "
+                        "one-thread runs on two cores train ~10 %% more steps per second than one two-thread run")
     p.add_argument("--dry-run", action="store_true", help="print the runs and exit")
+    p.add_argument("--no-diagnostics", action="store_true",
+                   help="skip scoring the final models' AUSE, multimodality and errors by range")
     args = p.parse_args(argv)
 
     budget = QUICK if args.quick else Budget()
     if args.steps:
         budget.steps, budget.eval_every = args.steps, max(1, args.steps // 6)
+    if args.jobs < 1:
+        p.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.threads:
         budget.threads = args.threads
+    elif args.jobs > 1:
+        budget.threads = max(1, (os.cpu_count() or 1) // args.jobs)
     if args.quick:
         args.backbones, args.seeds, args.ablation_seeds = args.backbones[:1], args.seeds[:1], args.ablation_seeds[:1]
         args.ablations = ["sigma 1.0"] if args.ablations is None else args.ablations
         args.variants = ["baseline", "sg"] if args.variants == p.get_default("variants") else args.variants
+        args.remedies = [] if args.remedies == p.get_default("remedies") else args.remedies
     try:
-        runs = plan(args.backbones, args.seeds, args.ablation_seeds, args.variants, args.ablations, args.ablation_base, budget)
+        runs = plan(args.backbones, args.seeds, args.ablation_seeds, args.variants, args.ablations, args.ablation_base, budget,
+                    args.remedies)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
@@ -285,24 +390,33 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return 0
 
     start = time.perf_counter()
+    todo = []
     for k, run in enumerate(runs, 1):
         label = f"[{k}/{len(runs)}] {run.backbone} | {run.variant} | seed {run.seed}"
         if finished(run, root, budget.steps):
             print(f"{label}: done before, kept", flush=True)
-            continue
-        t0 = time.perf_counter()
-        log = run.out_dir(root).parent / f"seed{run.seed}.log"
-        log.parent.mkdir(parents=True, exist_ok=True)
-        with open(log, "a") as f:
-            proc = subprocess.run(command(run, root), stdout=f, stderr=subprocess.STDOUT,
-                                  env={**os.environ, "PYTHONWARNINGS": "ignore"})
-        if proc.returncode:
-            print(f"{label}: FAILED (exit {proc.returncode}), see {log}", file=sys.stderr, flush=True)
-            return 1
-        epe = finished(run, root, budget.steps)["metrics"]["epe"]
-        print(f"{label}: EPE {epe:.3f} px in {time.perf_counter() - t0:.0f} s", flush=True)
+        else:
+            todo.append((label, run))
+    if args.jobs > 1 and todo:
+        # the runs share one synthetic set: generate it here once, before runs race to write it
+        from sg_stereo.training.arguments import config_from_args
+        from sg_stereo.training.data import ensure_synthetic
 
-    summary = summarise(runs, root, budget.steps)
+        ensure_synthetic(config_from_args(command(todo[0][1], root)[2:]))
+    failed = []
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        for label, run, code, seconds in pool.map(lambda item: (*item, *execute(item[1], root)), todo):
+            if code:
+                failed.append(label)
+                print(f"{label}: FAILED (exit {code}), see {run.out_dir(root).parent / f'seed{run.seed}.log'}",
+                      file=sys.stderr, flush=True)
+            else:
+                epe = finished(run, root, budget.steps)["metrics"]["epe"]
+                print(f"{label}: EPE {epe:.3f} px in {seconds:.0f} s", flush=True)
+    if failed:
+        return 1
+
+    summary = summarise(runs, root, budget.steps, diagnostics=not args.no_diagnostics)
     summary["budget"] = {**budget.flags(), "wall_seconds_this_call": round(time.perf_counter() - start, 1)}
     summary["command"] = "python benchmarks/sg_ablation.py " + " ".join(argv if argv is not None else sys.argv[1:])
     (root / "results.json").write_text(json.dumps(summary, indent=2) + "\n")

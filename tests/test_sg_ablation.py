@@ -18,8 +18,9 @@ def load_benchmark():
 def test_plan_is_an_equal_budget():
     bench = load_benchmark()
     budget = bench.Budget()
-    runs = bench.plan(["gwcnet-g", "msnet2d"], [1, 2, 3], [1], ["baseline", "sg", "sg+head-init"], None, "sg+head-init", budget)
-    assert len(runs) == 2 * 3 * 3 + len(bench.ABLATIONS)
+    runs = bench.plan(["gwcnet-g", "msnet2d"], [1, 2, 3], [1], ["baseline", "sg", "sg+head-init"], None, "sg+head-init", budget,
+                      ["sg+warmup", "sg+sigma-schedule"])
+    assert len(runs) == 2 * 3 * 3 + 2 + len(bench.ABLATIONS)
     shared = {k: v for k, v in budget.flags().items()}
     for run in runs:  # only the loss settings, the backbone and the seed differ
         assert {k: run.flags[k] for k in shared} == shared
@@ -28,6 +29,8 @@ def test_plan_is_an_equal_budget():
     assert (sg.flags["loss"], sg.flags["d_ext"], sg.flags["interpolation"]) == ("sg", 16, "bilinear")
     assert (base.flags["loss"], base.flags["d_ext"], base.flags["interpolation"]) == ("smooth_l1", 0, "trilinear")
     assert len({r.out_dir(Path("x")) for r in runs}) == len(runs)
+    schedule = next(r for r in runs if r.variant == "sg+sigma-schedule")  # ends at the paper's sigma
+    assert (schedule.flags["sigma"], schedule.flags["sigma_start"], schedule.flags["sigma_schedule_steps"]) == (0.5, 4.0, 160)
     with pytest.raises(ValueError, match="unknown variant"):
         bench.plan(["gwcnet-g"], [1], [1], ["nope"], None, "sg+head-init", budget)
 
@@ -44,10 +47,41 @@ def test_quick_run_writes_table_results_and_curves(tmp_path):
         assert len(row["runs"][0]["curve"]["steps"]) >= 2
     assert "gwcnet-g | sg / baseline" in results["ratios"]
     table = (out / "table.md").read_text()
-    assert "| gwcnet-g | sg |" in table and "EPE ratio" in table
+    assert "| gwcnet-g | sg |" in table and "EPE / baseline EPE" in table
+    # the final models' diagnostics: AUSE, multimodality and errors by range, per run and in the table
+    diag = rows["gwcnet-g | sg"]["runs"][0]["diagnostics"]
+    assert diag["ause"] >= 0 and 0 <= diag["multimodality"] <= 1
+    assert set(diag["by_range"]) == {"low", "mid", "high"}
+    assert sum(r["pixels"] for r in diag["by_range"].values()) > 0
+    assert (out / "runs" / "gwcnet-g" / "sg" / "seed1" / "diagnostics.json").is_file()
+    assert "| AUSE (px) |" in table and "mass off the mode" in table
     png = (out / "curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
     # resumable: a second call reruns nothing
     mtime = (out / "runs" / "gwcnet-g" / "sg" / "seed1" / "eval_results.json").stat().st_mtime
     assert bench.main(["--out", str(out), "--quick"]) == 0
     assert (out / "runs" / "gwcnet-g" / "sg" / "seed1" / "eval_results.json").stat().st_mtime == mtime
+
+
+def test_gradient_diagnostics_on_the_quick_ablation(tmp_path, capsys):
+    """benchmarks/sg_gradients.py --quick: the initial distributions and per-head gradients of the ablation's
+    runs (same flags, same seed), and the final models' with --final."""
+    bench = load_benchmark()
+    out = tmp_path / "ablation"
+    assert bench.main(["--out", str(out), "--quick", "--variants", "baseline", "sg", "--ablations", "--no-diagnostics",
+                       "--jobs", "2"]) == 0
+    grads = load_module(REPO / "benchmarks" / "sg_gradients.py", "sg_gradients")
+    json_path = tmp_path / "grads.json"
+    assert grads.main(["--ablation-out", str(out), "--quick", "--variants", "baseline", "sg", "--final",
+                       "--json", str(json_path)]) == 0
+    rows = json.loads(json_path.read_text())
+    assert [(r["variant"], r["weights"]) for r in rows] == [("baseline", "initial"), ("baseline", "step 4"),
+                                                            ("sg", "initial"), ("sg", "step 4")]
+    for r in rows:
+        assert 0 <= r["entropy"] <= r["uniform_entropy"] + 1e-4 and 0 <= r["mass_at_gt"] <= 1 + 1e-6
+        assert r["head_grad"] and all(v >= 0 for v in r["head_grad"].values()) and r["total_grad"] > 0
+    # the official GwcNet-g has four classifier heads in training, every one receiving a gradient
+    assert len(rows[0]["head_grad"]) == 4 and all(v > 0 for v in rows[0]["head_grad"].values())
+    assert "|grad| all" in capsys.readouterr().out
+    # no ablation output: a clear error, not a traceback
+    assert grads.main(["--ablation-out", str(tmp_path / "none"), "--quick"]) == 2

@@ -15,6 +15,7 @@ from sg_stereo.data import generate_synthetic_sceneflow
 from sg_stereo.evaluation import constant_prediction, median_disparity
 from sg_stereo.training import TrainingConfig, train
 from sg_stereo.training.models import logit_layers, scale_logit_layers
+from sg_stereo.training.schedules import sigma_at
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +91,30 @@ def test_warmup_loss_trains_the_first_steps_with_it_and_saves_the_model_loss(tmp
     assert warm["step"] == 2 and plain["step"] == 1 and sg["step"] == 1
     saved = json.loads((tmp_path / "warm" / "config.json").read_text())
     assert saved["loss"] == "sg"  # the model keeps its own loss
+
+
+def test_sigma_schedule_decays_geometrically_to_sigma():
+    assert sigma_at(0, 0.5, 4.0, 10) == pytest.approx(4.0)
+    assert sigma_at(5, 0.5, 4.0, 10) == pytest.approx(4.0 * (0.5 / 4.0) ** 0.5)
+    assert sigma_at(10, 0.5, 4.0, 10) == sigma_at(99, 0.5, 4.0, 10) == 0.5
+    assert sigma_at(3, 0.5, None, 0) == 0.5
+
+
+def test_sigma_schedule_trains_wide_first_and_saves_the_model_sigma(tmp_path, small_set):
+    torch.set_num_threads(1)
+    sched = train(tiny(tmp_path / "sched", small_set, loss="sg", sigma_start=4.0, sigma_schedule_steps=2, max_steps=2,
+                       eval_split="none"))
+    wide = train(tiny(tmp_path / "wide", small_set, loss="sg", sigma=4.0, max_steps=1, eval_split="none"))
+    narrow = train(tiny(tmp_path / "narrow", small_set, loss="sg", max_steps=1, eval_split="none"))
+    first = step_losses(tmp_path / "sched")[1]
+    assert first == pytest.approx(step_losses(tmp_path / "wide")[1], rel=1e-6)  # step 1: sigma_start
+    assert first != pytest.approx(step_losses(tmp_path / "narrow")[1], rel=1e-3)
+    assert sched["step"] == 2 and wide["step"] == 1 and narrow["step"] == 1
+    saved = json.loads((tmp_path / "sched" / "config.json").read_text())
+    assert saved["sigma"] == 0.5  # the model keeps the paper's sigma
+    for bad in (dict(sigma_start=4.0), dict(sigma_schedule_steps=2), dict(sigma_start=0.0, sigma_schedule_steps=2)):
+        with pytest.raises(ValueError, match="sigma_start"):
+            tiny(tmp_path, small_set, **bad).validate()
 
 
 def test_channels_last_training_saves_a_loadable_model(tmp_path, small_set):

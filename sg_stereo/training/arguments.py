@@ -59,6 +59,10 @@ class TrainingConfig:
         f"loss of the first warmup_loss_steps steps ({', '.join(LOSS_NAMES)}), e.g. smooth_l1 before SG; the "
         "saved model keeps --loss"))
     warmup_loss_steps: int = field(default=0, metadata=_help("optimiser steps trained with warmup_loss"))
+    sigma_start: Optional[float] = field(default=None, metadata=_help(
+        "SG target width (bins) at step 0, decayed geometrically to --sigma over sigma_schedule_steps (a wide "
+        "target first, the paper's sigma at the end); the saved model keeps --sigma"))
+    sigma_schedule_steps: int = field(default=0, metadata=_help("optimiser steps of the sigma_start -> sigma decay"))
     init_from: Optional[str] = field(default=None, metadata=_help(
         "initial weights: a save_pretrained directory (or Hub id) or an official checkpoint file (.tar/.pth/.ckpt/.safetensors)"))
 
@@ -181,6 +185,12 @@ class TrainingConfig:
             raise ValueError(f"TrainingConfig.warmup_loss_steps must be >= 0, got {self.warmup_loss_steps!r}")
         if self.warmup_loss_steps and self.warmup_loss is None:
             raise ValueError("TrainingConfig.warmup_loss_steps is set but warmup_loss is not")
+        if self.sigma_start is not None and not (self.sigma_start > 0 and math.isfinite(self.sigma_start)):
+            raise ValueError(f"TrainingConfig.sigma_start must be a finite number > 0, got {self.sigma_start!r}")
+        if self.sigma_schedule_steps < 0:
+            raise ValueError(f"TrainingConfig.sigma_schedule_steps must be >= 0, got {self.sigma_schedule_steps!r}")
+        if (self.sigma_start is None) != (self.sigma_schedule_steps == 0):
+            raise ValueError("TrainingConfig.sigma_start and sigma_schedule_steps must be set together")
         if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
             raise ValueError(f"TrainingConfig.head_init_scale must be a finite number >= 0, got {self.head_init_scale!r}")
         if self.num_workers < 0:

@@ -14,6 +14,7 @@ from .checkpoints import push_model_to_hub
 from .models import parameter_digest
 from .run import Run, start_run
 from .run_logging import LossWindow
+from .schedules import sigma_at
 
 logger = logging.getLogger("sg_stereo.training")
 
@@ -36,6 +37,8 @@ def train(cfg: TrainingConfig) -> dict[str, Any]:
         for batch in run.batches():
             if cfg.warmup_loss_steps:  # the loss is read from the config at every forward
                 run.unwrapped.config.loss = cfg.warmup_loss if state.step < cfg.warmup_loss_steps else cfg.loss
+            if cfg.sigma_schedule_steps:  # so is the SG target width
+                run.unwrapped.config.sigma = sigma_at(state.step, cfg.sigma, cfg.sigma_start, cfg.sigma_schedule_steps)
             with acc.accumulate(model):
                 loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"]).loss
                 if cfg.detect_anomaly and not loss.isfinite().item():  # a host sync per step: only on request
@@ -66,6 +69,7 @@ def train(cfg: TrainingConfig) -> dict[str, Any]:
                 bar.update(1)
             if state.step >= run.total_steps:
                 break
+    run.unwrapped.config.loss, run.unwrapped.config.sigma = cfg.loss, cfg.sigma  # the saved model keeps its own
     return finish(run, window, bar)
 
 

@@ -27,6 +27,14 @@ import torch
 SCHEDULES = ("constant", "multistep", "onecycle", "cosine")
 
 
+def sigma_at(step: int, sigma: float, sigma_start: float | None, schedule_steps: int) -> float:
+    """The SG target width at optimiser step ``step``: ``sigma_start`` at step 0, decayed geometrically to
+    ``sigma`` at ``schedule_steps``, then ``sigma`` (just ``sigma`` without a schedule)."""
+    if sigma_start is None or schedule_steps <= 0 or step >= schedule_steps:
+        return float(sigma)
+    return float(sigma_start) * (float(sigma) / float(sigma_start)) ** (max(step, 0) / schedule_steps)
+
+
 def parse_interval(spec: Any, steps_per_epoch: int, what: str = "interval") -> int:
     """``"500"`` -> 500 optimiser steps, ``"2ep"`` -> 2 epochs of steps, ``None``/``0`` -> 0 (never)."""
     if spec is None:
