@@ -358,6 +358,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                    help="runs trained at once (each with --threads, default: the CPU count divided by --jobs); two "
                         "one-thread runs on two cores train ~10 %% more steps per second than one two-thread run")
     p.add_argument("--dry-run", action="store_true", help="print the runs and exit")
+    p.add_argument("--summary-only", action="store_true",
+                   help="train nothing: write the table, results and curves of the runs that have finished")
     p.add_argument("--no-diagnostics", action="store_true",
                    help="skip scoring the final models' AUSE, multimodality and errors by range")
     args = p.parse_args(argv)
@@ -395,6 +397,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         label = f"[{k}/{len(runs)}] {run.backbone} | {run.variant} | seed {run.seed}"
         if finished(run, root, budget.steps):
             print(f"{label}: done before, kept", flush=True)
+        elif args.summary_only:
+            print(f"{label}: not finished, left out (--summary-only)", flush=True)
         else:
             todo.append((label, run))
     if args.jobs > 1 and todo:

@@ -70,6 +70,11 @@ def test_gradient_diagnostics_on_the_quick_ablation(tmp_path, capsys):
     out = tmp_path / "ablation"
     assert bench.main(["--out", str(out), "--quick", "--variants", "baseline", "sg", "--ablations", "--no-diagnostics",
                        "--jobs", "2"]) == 0
+    # --summary-only trains nothing: a variant without finished runs is left out of the table
+    assert bench.main(["--out", str(out), "--quick", "--variants", "baseline", "sg", "sg+head-init", "--ablations",
+                       "--no-diagnostics", "--summary-only"]) == 0
+    assert set(json.loads((out / "results.json").read_text())["table"]) == {"gwcnet-g | baseline", "gwcnet-g | sg"}
+    assert not (out / "runs" / "gwcnet-g" / "sg-head-init").exists()
     grads = load_module(REPO / "benchmarks" / "sg_gradients.py", "sg_gradients")
     json_path = tmp_path / "grads.json"
     assert grads.main(["--ablation-out", str(out), "--quick", "--variants", "baseline", "sg", "--final",

@@ -43,11 +43,17 @@ def step_losses(output_dir: Path) -> dict[int, float]:
 @pytest.mark.parametrize("backbone, expected", [
     ("gwcnet-g", ["backbone.classif0.2", "backbone.classif1.2", "backbone.classif2.2", "backbone.classif3.2"]),
     ("psmnet", ["backbone.classif1.2", "backbone.classif2.2", "backbone.classif3.2"]),
+    ("msnet3d", ["backbone.classif0.2", "backbone.classif1.2", "backbone.classif2.2", "backbone.classif3.2"]),
+    ("msnet2d", ["backbone.classif0.2", "backbone.classif1.2", "backbone.classif2.2", "backbone.classif3.2"]),
     ("igev", ["backbone.classifier"]),
 ])
-def test_logit_layers_are_the_one_channel_classifiers(backbone, expected):
+def test_logit_layers_are_the_classifiers_last_convolutions(backbone, expected):
     model = SGStereoModel(SGConfig(backbone=backbone, max_disp=32))
-    assert list(logit_layers(model)) == expected
+    layers = logit_layers(model)
+    assert list(layers) == expected
+    # each one outputs the logits: one channel over a depth axis (3D) or one channel per bin (MSNet2D)
+    bins = model.config.num_bins
+    assert all(m.out_channels == (bins if isinstance(m, torch.nn.Conv2d) else 1) for m in layers.values())
 
 
 def test_head_init_scale_widens_the_initial_distributions():

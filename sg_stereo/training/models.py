@@ -45,11 +45,21 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
 
 
 def logit_layers(model: torch.nn.Module) -> dict[str, torch.nn.Module]:
-    """The layers that produce a backbone's logits: its one-channel classifier convolutions (each head's
-    last ``Conv3d``/``Conv2d`` with one output channel; IGEV's GRU disparity head, which predicts disparity
-    updates, not logits, is left out)."""
-    return {name: m for name, m in model.named_modules()
-            if isinstance(m, (torch.nn.Conv2d, torch.nn.Conv3d)) and m.out_channels == 1 and "update_block" not in name}
+    """The layers that produce a backbone's logits: the last convolution of each distribution head's
+    classifier (the modules named ``classif0..3`` / ``classifier``; MSNet2D's ends in an ``N``-channel 2D
+    convolution, the 3D networks' in a one-channel ``Conv3d``). IGEV's GRU disparity head, which predicts
+    disparity updates, not logits, is not a classifier and is left out."""
+    layers = {}
+    for name, module in model.named_modules():
+        if not re.fullmatch(r"classif(?:ier|\d+)", name.rsplit(".", 1)[-1]):
+            continue
+        if isinstance(module, (torch.nn.Conv2d, torch.nn.Conv3d)):
+            layers[name] = module
+            continue
+        convs = [(n, m) for n, m in module.named_modules() if isinstance(m, (torch.nn.Conv2d, torch.nn.Conv3d))]
+        if convs:
+            layers[f"{name}.{convs[-1][0]}"] = convs[-1][1]
+    return layers
 
 
 @torch.no_grad()
