@@ -188,6 +188,11 @@ def execute(run: Run, root: Path) -> tuple[int, float]:
     return proc.returncode, time.perf_counter() - t0
 
 
+#: The multimodality window (px each side of the mode): one bilinear bin (4 px) for every variant, so the
+#: trilinear variants (1 px bins) are measured with the same window as the bilinear ones.
+MULTIMODALITY_RADIUS = 4.0
+
+
 def diagnose(run: Run, root: Path, steps: int) -> Optional[dict]:
     """Confidence, multimodality and errors by range of a finished run's final model on its held-out pairs.
 
@@ -210,7 +215,7 @@ def diagnose(run: Run, root: Path, steps: int) -> Optional[dict]:
     cfg = config_from_args(command(run, root)[2:])
     dataset = held_out_set(cfg, held_out_split(cfg), float(cfg.resolved_max_disp))
     result = evaluate(str(run.out_dir(root)), dataset, dataset_name=cfg.dataset, by_range=True, confidence=True,
-                      multimodality=True)
+                      multimodality=True, multimodality_radius=MULTIMODALITY_RADIUS)
     conf, by_range = result["confidence"] or {}, result["by_range"]["all"]
     record = {"epe": result["summary"]["all"]["epe"], "ause": conf.get("ause"), "ause_normalized": conf.get("ause_normalized"),
               "multimodality": result["multimodality"]["mean"],
@@ -293,7 +298,7 @@ def markdown(summary: dict, budget: Budget) -> str:
             return "-" if v is None else f"{v:.{digits}f}"
 
         lines += ["", "Final models on the held-out pairs (mean over seeds): AUSE of the predicted std (px; and divided by "
-                  "the EPE), the distribution's mass outside +-1 bin of its mode, and EPE by ground-truth range.", "",
+                  "the EPE), the distribution's mass farther than 4 px (one bilinear bin) from its mode, and EPE by ground-truth range.", "",
                   "| backbone | variant | AUSE (px) | AUSE / EPE | mass off the mode | " +
                   " | ".join(f"EPE {span(*edges[n])}" for n in edges) + " |", "|---|---|---|---|---|" + "---|" * len(edges)]
         for row in diag_rows:

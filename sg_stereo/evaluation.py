@@ -197,6 +197,7 @@ def evaluate(
     confidence: bool = False,
     confidence_pixels: int = 20000,
     multimodality: bool = False,
+    multimodality_radius: float | None = None,
 ) -> dict[str, Any]:
     """Predict and score every pair of ``dataset``.
 
@@ -226,6 +227,8 @@ def evaluate(
             subset, seed 0, so runs are reproducible).
         multimodality: add ``result["multimodality"]``: mean share of the distribution's mass outside
             +-1 bin of its mode over the ``all`` pixels (a second forward pass per batch; PyTorch backend).
+        multimodality_radius: the window's half-width in pixels instead of one bin width (to compare
+            models whose bins differ in width: 4 px in bilinear mode, 1 px in trilinear mode).
 
     Returns:
         The result dict described in the module docstring.
@@ -305,7 +308,7 @@ def evaluate(
     def collect_multimodality(samples: list[dict[str, Any]]) -> None:
         pairs = [predictor.prepare_pair(s["left"], s["right"]) for s in samples]
         lefts, rights = torch.stack([a for a, _ in pairs]), torch.stack([b for _, b in pairs])
-        share, _ = multimodality_of(predictor, lefts, rights)
+        share, _ = multimodality_of(predictor, lefts, rights, radius=multimodality_radius)
         for k, sample in enumerate(samples):
             masks = sample_masks(sample, max_disp)
             if "all" in masks:
@@ -361,7 +364,7 @@ def evaluate(
     if confidence:
         out["confidence"] = _confidence_record(conf_errors, conf_uncertainty, conf_state, confidence_pixels)
     if multimodality:
-        out["multimodality"] = {"mask": "all", "pixels": modality["pixels"],
+        out["multimodality"] = {"mask": "all", "pixels": modality["pixels"], "radius_px": multimodality_radius,
                                 "mean": modality["sum"] / modality["pixels"] if modality["pixels"] else None}
     return out
 

@@ -255,6 +255,12 @@ def test_evaluate_extras_with_a_tiny_model(tiny):
     mm = np.concatenate(shares)
     assert result["multimodality"]["pixels"] == mm.size
     assert result["multimodality"]["mean"] == pytest.approx(float(mm.mean()), rel=1e-5)
+    # a window in pixels: wider than the whole range, nothing is outside it; the bin width itself, the default
+    wide = evaluate(predictor, dataset, multimodality=True, multimodality_radius=1000.0)["multimodality"]
+    assert wide["mean"] == 0.0 and wide["radius_px"] == 1000.0
+    assert model.config.interpolation == "bilinear"  # D/4 bins: 4 px wide
+    same = evaluate(predictor, dataset, multimodality=True, multimodality_radius=4.0)["multimodality"]
+    assert same["mean"] == pytest.approx(result["multimodality"]["mean"], rel=1e-6)
     # multimodality_of is metrics.multimodality of the model's own distribution
     left = torch.stack([s["left"] for s in dataset]).float()
     right = torch.stack([s["right"] for s in dataset]).float()
