@@ -261,7 +261,7 @@ def summarise(runs: list[Run], root: Path, steps: int, diagnostics: bool = False
     ratios = {}
     for backbone in {r.backbone for r in runs}:
         base = table.get(f"{backbone} | baseline")
-        for variant in ("sg", "sg+head-init", "sg+warmup"):
+        for variant in ("sg", "sg+head-init", "sg+warmup", "sg+sigma-schedule"):
             sg = table.get(f"{backbone} | {variant}")
             if base and sg:
                 pairs = {i["seed"]: i["metrics"]["epe"] for i in base["runs"]}
@@ -323,6 +323,7 @@ def plot(summary: dict, png: Path) -> None:
     import matplotlib.pyplot as plt
 
     backbones = sorted({row["backbone"] for row in summary["table"].values()})
+    colours = plt.get_cmap("tab20").colors
     fig, axes = plt.subplots(1, len(backbones), figsize=(6.5 * len(backbones), 4.5), dpi=100, squeeze=False)
     for ax, backbone in zip(axes[0], backbones):
         for row in summary["table"].values():
@@ -331,7 +332,10 @@ def plot(summary: dict, png: Path) -> None:
             curves = [i["curve"] for i in row["runs"]]
             steps = curves[0]["steps"]
             mean = [statistics.fmean(c["epe"][k] for c in curves if len(c["epe"]) > k) for k in range(len(steps))]
-            ax.plot(steps, mean, marker="o", ms=2, lw=1.2, label=f"{row['variant']} ({len(curves)} seed{'s' * (len(curves) > 1)})")
+            k = len(ax.get_lines())
+            style = "--" if ", " in row["variant"] else "-"  # the ablations dashed, the core variants solid
+            ax.plot(steps, mean, style, marker="o", ms=2, lw=2.0 if style == "-" else 1.1, color=colours[k % len(colours)],
+                    label=f"{row['variant']} ({len(curves)} seed{'s' * (len(curves) > 1)})")
         ax.set_title(backbone)
         ax.set_xlabel("optimiser steps")
         ax.set_ylabel("held-out EPE (px)")
