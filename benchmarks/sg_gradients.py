@@ -12,7 +12,7 @@ exactly as ``scripts/train.py`` builds it, takes the first training batch of the
 * ``entropy``: the mean entropy (nats) of the final head's distribution over the valid pixels, beside
   ``log(bins)`` (the uniform distribution's);
 * ``mass@gt``: the mean probability mass within +-1 bin width of the ground truth (how much the predicted
-  and the target distributions overlap; a sampled Gaussian at sigma 0.5 holds ~0.95 there);
+  and the target distributions overlap; a sampled Gaussian at sigma 0.5 holds 0.98 or more there);
 * ``mean pred`` / ``mean gt``: the mean soft-argmax disparity and ground truth (px), and the batch EPE;
 * ``|grad|`` per head: the L2 norm of the loss's gradient on each classifier convolution's weight (the layers
   ``--head-init-scale`` rescales), and on all parameters.
