@@ -159,3 +159,31 @@ def warp_right_to_left(right, disp):
     r = right.astype(np.float32)
     rows = np.arange(h)[:, None]
     return r[rows, x0] * (1 - f) + r[rows, x0 + 1] * f
+
+
+
+def planted_predictor(planted: dict, config):
+    """A :class:`~sg_stereo.StereoPredictor` that returns fixed results: the left image's top-left red value
+    picks ``planted[value]``, a disparity ``[H, W]`` or a ``(disparity, uncertainty)`` pair (zero uncertainty
+    for a disparity alone). ``config`` is what ``evaluate`` reads (``max_disp``, the backbone)."""
+    import numpy as np
+
+    from sg_stereo.inference import PredictionResult, StereoPredictor
+
+    class PlantedPredictor(StereoPredictor):
+        def __init__(self) -> None:  # no model: nothing to load
+            self.batch_size = 1
+
+        @property
+        def config(self):
+            return config
+
+        def predict(self, left, right, batch_size=None, **options):
+            out = []
+            for image in left:
+                value = planted[int(image[0, 0, 0])]
+                d, u = value if isinstance(value, tuple) else (value, np.zeros_like(value))
+                out.append(PredictionResult(d.astype(np.float32), u.astype(np.float32), np.zeros(d.shape + (3,), np.uint8)))
+            return out
+
+    return PlantedPredictor()

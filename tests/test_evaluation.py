@@ -16,10 +16,16 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from helpers import planted_predictor
 
 from sg_stereo import SGConfig, SGStereoModel
-from sg_stereo.evaluation import evaluate, format_summary, load_eval_dataset, sample_masks
-from sg_stereo.inference import PredictionResult, StereoPredictor, predict
+from sg_stereo.evaluation import (
+    evaluate,
+    format_summary,
+    load_eval_dataset,
+    sample_masks,
+)
+from sg_stereo.inference import predict
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,24 +50,9 @@ def write_kitti2015(root: Path, images: list[dict], testing: bool = False) -> No
         cv2.imwrite(str(base / "obj_map" / name), im["obj"].astype(np.uint8))
 
 
-class PlantedPredictor(StereoPredictor):
+def PlantedPredictor(predictions: dict[int, np.ndarray], max_disp: int = 192):
     """Returns fixed disparities: the left image's top-left red value picks the prediction."""
-
-    def __init__(self, predictions: dict[int, np.ndarray], max_disp: int = 192) -> None:
-        self.predictions = predictions
-        self.batch_size = 1
-        self._config = SGConfig(backbone="gwcnet-g", max_disp=max_disp)
-
-    @property
-    def config(self):
-        return self._config
-
-    def predict(self, left, right, batch_size=None, **options):
-        out = []
-        for l in left:
-            d = self.predictions[int(l[0, 0, 0])].astype(np.float32)
-            out.append(PredictionResult(d, np.zeros_like(d), np.zeros(d.shape + (3,), np.uint8)))
-        return out
+    return planted_predictor(predictions, SGConfig(backbone="gwcnet-g", max_disp=max_disp))
 
 
 def planted_kitti(tmp_path: Path):

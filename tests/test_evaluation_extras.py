@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from helpers import planted_predictor
 
 from sg_stereo import SGConfig, SGStereoModel
 from sg_stereo.evaluation import (
@@ -23,7 +24,7 @@ from sg_stereo.evaluation import (
     parse_args,
     sample_masks,
 )
-from sg_stereo.inference import PredictionResult, StereoPredictor
+from sg_stereo.inference import StereoPredictor
 from sg_stereo.metrics import (
     RangeAccumulator,
     multimodality,
@@ -79,23 +80,9 @@ def test_range_accumulator_pools_pixels_and_edges():
     assert RangeAccumulator(32).summary()["low"]["pixels"] == 0
 
 
-class Planted(StereoPredictor):
+def Planted(planted: dict[int, tuple[np.ndarray, np.ndarray]], max_disp: int = 32):
     """Fixed predictions and uncertainties, picked by the left image's first value."""
-
-    def __init__(self, planted: dict[int, tuple[np.ndarray, np.ndarray]], max_disp: int = 32) -> None:
-        self.planted, self.batch_size = planted, 1
-        self._config = SGConfig(backbone="msnet2d", max_disp=max_disp, d_ext=8)
-
-    @property
-    def config(self):
-        return self._config
-
-    def predict(self, left, right, batch_size=None, **options):
-        out = []
-        for l in left:
-            d, u = self.planted[int(l[0, 0, 0])]
-            out.append(PredictionResult(d.astype(np.float32), u.astype(np.float32), np.zeros(d.shape + (3,), np.uint8)))
-        return out
+    return planted_predictor(planted, SGConfig(backbone="msnet2d", max_disp=max_disp, d_ext=8))
 
 
 def _sample(i: int, gt: np.ndarray) -> dict:
