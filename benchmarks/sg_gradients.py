@@ -130,7 +130,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         budget.steps = args.steps
     if args.quick:
         args.backbones = args.backbones[:1]
-    torch.set_num_threads(budget.threads or torch.get_num_threads())
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(budget.threads or threads_before)
+    try:  # main() is called in-process by the tests too: leave the thread count as it was
+        return _diagnose_runs(args, budget)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _diagnose_runs(args, budget) -> int:
     root = args.ablation_out
     try:
         runs = sg_ablation.plan(args.backbones, [args.seed], [], args.variants, [], "sg+head-init", budget)

@@ -60,6 +60,7 @@ from .ops import uncertainty as distribution_std
 __all__ = [
     "DEFAULT_OPSET",
     "ExportCheck",
+    "ExportError",
     "OnnxStereoGraph",
     "check_onnx",
     "main",
@@ -76,6 +77,31 @@ META_PREFIX = "sg_stereo."
 FORMAT_VERSION = "1"
 EXIT_CHECK_FAILED = 1
 EXIT_USAGE = 2
+
+
+class ExportError(RuntimeError):
+    """The export or its ONNX Runtime check failed; the message is one line naming the step, the ONNX node
+    (when ONNX Runtime names one) and the input size."""
+
+
+def _one_line(error: BaseException) -> str:
+    text = " ".join(str(error).split()) or type(error).__name__
+    return text if len(text) <= 600 else text[:597] + "..."
+
+
+def describe_ort_failure(error: BaseException) -> str:
+    """ONNX Runtime's error, shortened to the failing node and its message: ``Reshape node
+    '/model/backbone/Reshape_29': ... Input shape:{...}, requested shape:{...}`` (source paths and C++
+    signatures dropped)."""
+    import re
+
+    text = " ".join(str(error).split())
+    found = re.search(r"running (\w+) node\. Name:'([^']*)' Status Message: (.*)", text)
+    if not found:
+        return _one_line(error)
+    op, name, message = found.groups()
+    message = re.sub(r"^\S+:\d+ \S+?\(.*?\)\s*", "", message)  # "file.h:91 onnxruntime::Fn(args) "
+    return _one_line(RuntimeError(f"{op} node '{name}': {message}"))
 
 
 class OnnxStereoGraph(nn.Module):
@@ -186,7 +212,11 @@ def check_onnx(path: str | os.PathLike, model: nn.Module, sizes: Sequence[tuple[
         left, right = _random_inputs(model, b, h, w, seed + k)
         with torch.inference_mode():
             ref_d, ref_u = graph(left, right)
-        got_d, got_u = session.run(list(OUTPUT_NAMES), {"left": left.numpy(), "right": right.numpy()})
+        try:
+            got_d, got_u = session.run(list(OUTPUT_NAMES), {"left": left.numpy(), "right": right.numpy()})
+        except Exception as error:  # noqa: BLE001  (onnxruntime's own exception types)
+            raise ExportError(f"ONNX Runtime fails on {path} at input size {b}x3x{h}x{w}: "
+                              f"{describe_ort_failure(error)}") from error
         result.sizes.append((b, h, w))
         result.disparity.append(float(abs(torch.from_numpy(got_d) - ref_d).max()))
         result.uncertainty.append(float(abs(torch.from_numpy(got_u) - ref_u).max()))
@@ -220,6 +250,10 @@ def to_onnx(
 
     Returns:
         The :class:`ExportCheck` (max |ORT - PyTorch| per size), or ``None`` with ``check=False``.
+
+    Raises:
+        ExportError: tracing failed, or ONNX Runtime cannot run the file at a checked size (the message
+            names the failing node and the size).
     """
     import onnx
 
@@ -246,9 +280,13 @@ def to_onnx(
                 "disparity": {0: "batch", **out_spatial}, "uncertainty": {0: "batch", **out_spatial}}
         with warnings.catch_warnings(), torch.no_grad():
             warnings.simplefilter("ignore")  # tracer warnings: Python-level shape checks are constants
-            torch.onnx.export(graph, (left, right), str(path), input_names=list(INPUT_NAMES),
-                              output_names=list(OUTPUT_NAMES), dynamic_axes=axes, opset_version=opset,
-                              do_constant_folding=True, dynamo=False)
+            try:
+                torch.onnx.export(graph, (left, right), str(path), input_names=list(INPUT_NAMES),
+                                  output_names=list(OUTPUT_NAMES), dynamic_axes=axes, opset_version=opset,
+                                  do_constant_folding=True, dynamo=False)
+            except Exception as error:  # noqa: BLE001  (the exporter raises many kinds)
+                raise ExportError(f"torch.onnx.export of {model.config.backbone} at 1x3x{height}x{width} failed: "
+                                  f"{_one_line(error)}") from error
         proto = onnx.load(str(path))
         for key, value in metadata_for(model, height, width, dynamic).items():
             entry = proto.metadata_props.add()
@@ -280,8 +318,8 @@ class _Parser(argparse.ArgumentParser):
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = _Parser(prog="sg-stereo export", description="Export a save_pretrained model directory to ONNX and check it "
                 "against ONNX Runtime on the CPU (max |ORT - PyTorch| in px is printed).",
-                epilog="Exit status: 0 exported and within --tolerance; 1 the check exceeded --tolerance; "
-                       "2 an argument error, reported as one error: line.")
+                epilog="Exit status: 0 exported and within --tolerance; 1 the export failed or its check failed "
+                       "or exceeded --tolerance; 2 an argument error. Every failure is one error: line.")
     p.add_argument("model", help="a save_pretrained directory (or Hub id) of an SGStereoModel")
     p.add_argument("output", help="the .onnx file to write")
     p.add_argument("--height", type=int, required=True, help="(padded) input height, a multiple of the input multiple")
@@ -334,7 +372,12 @@ def _run(argv: Sequence[str] | None) -> int:
     except ValueError as exc:
         raise UsageError(f"--height/--width: {exc}") from None
     model = load("model", SGStereoModel.from_pretrained)
-    check = to_onnx(model, out, args.height, args.width, dynamic=args.dynamic, opset=args.opset, check=not args.no_check)
+    try:
+        check = to_onnx(model, out, args.height, args.width, dynamic=args.dynamic, opset=args.opset,
+                        check=not args.no_check)
+    except ExportError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_CHECK_FAILED
     kind = "dynamic H x W" if args.dynamic else f"fixed {args.height}x{args.width}"
     print(f"wrote {out} ({model.config.backbone}, {kind}, dynamic batch, opset {args.opset})")
     if check is None:

@@ -122,14 +122,17 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, num_bins: int, num_group
     b, c, h, w = left.shape
     if c % num_groups:
         raise ValueError(f"{c} feature channels cannot be split into {num_groups} groups")
-    per_shift = b * c * h * w
+    # The chunking is plain Python ints: under ONNX tracing the sizes are traced values, and a chunk length
+    # derived from them would make the shifts and paddings of every chunk depend on the input size (wrong
+    # values, or a failed Reshape, at any other size). An exported graph keeps its export size's chunks.
+    per_shift = int(b) * int(c) * int(h) * int(w)
     chunk = max(1, min(num_bins, max_chunk_elements // max(per_shift, 1)))
     parts = []
     for start in range(0, num_bins, chunk):
         n = min(chunk, num_bins - start)
         rv = shifted_right(right, n, shift0 + start)  # [B, C, n, h, w]
         prod = left.unsqueeze(2) * rv
-        parts.append(prod.view(b, num_groups, c // num_groups, n, h, w).mean(dim=2))
+        parts.append(prod.unflatten(1, (num_groups, -1)).mean(dim=2))  # no traced size in the group split
     return parts[0] if len(parts) == 1 else torch.cat(parts, dim=2)
 
 

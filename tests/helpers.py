@@ -136,6 +136,28 @@ def torch_threads(n: int):
         torch.set_num_threads(before)
 
 
+def assert_metrics_close(ours, theirs, rel: float = 1e-6, where: str = "metrics") -> None:
+    """Two (nested) metric dicts agree: the same keys, equal integers and strings, floats within ``rel``
+    relative (``rel=0``: bit-equal). For results of one computation run in two processes or on two CPUs,
+    whose float32 sums may differ in the last bits; a real difference (another mask, another padding) is
+    far larger."""
+    if isinstance(ours, dict) and isinstance(theirs, dict):
+        assert ours.keys() == theirs.keys(), f"{where}: keys {sorted(ours)} != {sorted(theirs)}"
+        for key in ours:
+            assert_metrics_close(ours[key], theirs[key], rel, f"{where}[{key!r}]")
+    elif isinstance(ours, (list, tuple)) and isinstance(theirs, (list, tuple)):
+        assert len(ours) == len(theirs), f"{where}: lengths {len(ours)} != {len(theirs)}"
+        for i, (a, b) in enumerate(zip(ours, theirs)):
+            assert_metrics_close(a, b, rel, f"{where}[{i}]")
+    elif isinstance(ours, float) or isinstance(theirs, float):
+        assert isinstance(ours, (int, float)) and isinstance(theirs, (int, float)), f"{where}: {ours!r} != {theirs!r}"
+        both_nan = math.isnan(ours) and math.isnan(theirs)  # e.g. a mask with no pixel on both sides
+        assert both_nan or ours == theirs or math.isclose(ours, theirs, rel_tol=rel, abs_tol=0.0), (
+            f"{where}: {ours!r} != {theirs!r} (relative tolerance {rel:g})")
+    else:
+        assert ours == theirs, f"{where}: {ours!r} != {theirs!r}"
+
+
 def load_module(path: Path, name: str):
     """Import a script that is not a package module (``benchmarks/*.py``, ``demo/app.py``) by its path."""
     import importlib.util

@@ -1,5 +1,5 @@
-"""``sg-stereo``: the dispatcher lists every sub-command, each one's ``--help`` works and a bad argument is one
-``error:`` line with exit status 2 (subprocesses, no traceback); ``scripts/*.py`` run the same functions;
+"""``sg-stereo``: the dispatcher lists every sub-command, each one's ``--help`` works (in this process) and a bad
+argument is one ``error:`` line with exit status 2 (subprocesses, no traceback); ``scripts/*.py`` run the same functions;
 ``sg-stereo env`` reports versions, threads, the CPU's bf16 support and CUDA.
 
 ``predict`` and ``export`` dispatch to ``sg_stereo.inference.cli`` and ``sg_stereo.export`` (written beside
@@ -53,34 +53,61 @@ def assert_one_error_line(proc: subprocess.CompletedProcess, fragment: str = "")
 #: sub-command -> (a bad command line, a fragment of its error line)
 BAD_ARGUMENTS = {
     "train": (["--lr", "abc"], "--lr"),
-    "predict": (["--no-such-flag"], ""),
+    "predict": (["--no-such-flag"], "the following arguments are required: left, right"),
     "evaluate": (["--model", "m", "--dataset", "nope", "--data-root", "x"], "--dataset"),
-    "export": (["--no-such-flag"], ""),
+    "export": (["--no-such-flag"], "the following arguments are required: model, output"),
     "convert": (["missing.ckpt", "out", "--backbone", "msnet2d"], "missing.ckpt"),
     "make-synthetic": (["out", "--num", "0"], "--num"),
     "env": (["--no-such-flag"], "unrecognized arguments"),
 }
 
 
+#: the sub-commands whose bad argument also runs as a real process (one per way of parsing: HfArgumentParser,
+#: argparse with required positionals, the dispatcher's own); the rest run ``sg-stereo``'s ``main`` in this process
+SUBPROCESS_CASES = ("train", "predict", "env")
+
+
 def test_every_command_has_a_bad_argument_case():
     assert set(BAD_ARGUMENTS) == set(COMMANDS) == {"train", "predict", "evaluate", "export", "convert", "make-synthetic", "env"}
 
 
-def test_top_level_help_lists_every_command():
-    proc = run("--help")
-    assert proc.returncode == 0, proc.stderr
+def test_top_level_help_lists_every_command(capsys):
+    try:
+        code = cli_main(["--help"])
+    except SystemExit as exit_:
+        code = exit_.code
+    stdout = capsys.readouterr().out
+    assert code in (0, None)
     for name, (_, description) in COMMANDS.items():
-        assert any(line.split()[:1] == [name] and description in line for line in proc.stdout.splitlines()), name
-    assert_one_error_line(run("no-such-command"), "unknown command 'no-such-command'")
+        assert any(line.split()[:1] == [name] and description in line for line in stdout.splitlines()), name
+    assert_one_error_line(run("no-such-command"), "unknown command 'no-such-command'")  # the real command
 
 
 @pytest.mark.parametrize("command", list(COMMANDS))
-def test_command_help_and_bad_argument(command, tmp_path):
-    proc = run(command, "--help")
-    assert proc.returncode == 0, proc.stderr
-    assert "usage:" in proc.stdout and "Traceback" not in proc.stderr
+def test_command_help_and_bad_argument(command, tmp_path, capsys):
+    # --help in this process (the dispatcher's own code path), the bad argument as a real process
+    try:
+        code = cli_main([command, "--help"])
+    except SystemExit as exit_:
+        code = exit_.code
+    captured = capsys.readouterr()
+    assert code in (0, None), captured.err
+    assert "usage:" in captured.out and "Traceback" not in captured.err
     args, fragment = BAD_ARGUMENTS[command]
-    assert_one_error_line(run(command, *args, cwd=tmp_path), fragment)  # relative paths stay in tmp_path
+    if command in SUBPROCESS_CASES:  # the installed command as a real process: exit status, no traceback
+        assert_one_error_line(run(command, *args, cwd=tmp_path), fragment)  # relative paths stay in tmp_path
+        return
+    with pytest.MonkeyPatch.context() as patch:  # the same dispatcher in this process
+        patch.chdir(tmp_path)
+        try:
+            code = cli_main([command, *args])
+        except SystemExit as exit_:
+            code = exit_.code
+    captured = capsys.readouterr()
+    assert code == 2, (code, captured.err)
+    assert "Traceback" not in captured.err
+    errors = [line for line in captured.err.splitlines() if line.strip()]
+    assert len(errors) == 1 and errors[0].startswith("error: ") and fragment in errors[0], captured.err
 
 
 SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "convert": "convert_official.py",

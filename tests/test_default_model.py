@@ -19,6 +19,8 @@ import sg_stereo
 from sg_stereo import SGStereoModel, StereoPredictor, predict
 from sg_stereo import pretrained
 
+from helpers import torch_threads
+
 REPO = Path(__file__).resolve().parents[1]
 SHIPPED = REPO / "pretrained" / pretrained.DEFAULT_MODEL_NAME
 
@@ -46,10 +48,10 @@ def test_the_repository_ships_the_default_model():
 
 
 def test_predict_without_a_model_uses_the_shipped_one(held_out_pair):
-    torch.set_num_threads(2)
     left, right = held_out_pair.left, held_out_pair.right
-    default = predict(left, right)
-    explicit = StereoPredictor(SGStereoModel.from_pretrained(SHIPPED)).predict(left, right)
+    with torch_threads(2):  # the same thread count for both: one computation, repeated
+        default = predict(left, right)
+        explicit = StereoPredictor(SGStereoModel.from_pretrained(SHIPPED)).predict(left, right)
     np.testing.assert_array_equal(default.disparity, explicit.disparity)
     assert StereoPredictor().config.to_dict() == SGStereoModel.from_pretrained(SHIPPED).config.to_dict()
 

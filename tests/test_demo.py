@@ -2,8 +2,8 @@
 selenium; the default Motorcycle pair is submitted, the disparity image must appear at the right size with
 non-uniform pixels, and a screenshot is saved (to docs/demo.png with SG_STEREO_UPDATE_DOCS=1).
 
-Needs Debian's ``chromium`` and ``chromium-driver`` (``.ci/run`` installs them); skipped only where they are
-not installed.
+Needs Debian's ``chromium`` and ``chromium-driver`` (``make test`` installs them as root); skipped only where
+they are not installed, and never in CI (``CI`` set): there a missing browser fails the run.
 """
 
 from __future__ import annotations
@@ -24,10 +24,14 @@ REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
 CHROMEDRIVER = shutil.which("chromedriver")
 
+if os.environ.get("CI") and (CHROMIUM is None or CHROMEDRIVER is None):  # CI must run it, never skip it
+    raise RuntimeError("CI: no headless browser for tests/test_demo.py; `make test` installs chromium and "
+                       "chromium-driver with apt-get as root: check that step's output")
+
 pytestmark = [
     pytest.mark.skipif(CHROMIUM is None or CHROMEDRIVER is None,
                        reason="no headless browser: install Debian's chromium and chromium-driver (apt-get install "
-                              "chromium chromium-driver; .ci/run does)"),
+                              "chromium chromium-driver; `make test` does it as root)"),
     pytest.mark.skipif(importlib.util.find_spec("gradio") is None or importlib.util.find_spec("selenium") is None,
                        reason="the demo extra is not installed (pip install -e '.[demo]')"),
 ]

@@ -255,18 +255,25 @@ def test_evaluate_script_end_to_end(tmp_path, capsys):
 
 # ----------------------------------------------------------------------- command-line errors
 @pytest.mark.parametrize("missing", ["model", "data"])
-def test_evaluate_script_missing_folder_is_one_error_line(missing, tmp_path):
+def test_evaluate_script_missing_folder_is_one_error_line(missing, tmp_path, capsys):
     import subprocess
     import sys
 
     model_dir = tmp_path / "model"
     if missing == "data":
         SGStereoModel(SGConfig(backbone="msnet2d", max_disp=16)).save_pretrained(model_dir)
-    cmd = [sys.executable, str(REPO / "scripts" / "evaluate.py"), "--model", str(model_dir), "--dataset", "kitti2015",
-           "--data-root", str(tmp_path / "no_such_kitti"), "--device", "cpu", "--no-progress"]
-    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
-    assert "Traceback" not in proc.stderr
+    argv = ["--model", str(model_dir), "--dataset", "kitti2015", "--data-root", str(tmp_path / "no_such_kitti"),
+            "--device", "cpu", "--no-progress"]
+    if missing == "data":  # the script as a real process
+        proc = subprocess.run([sys.executable, str(REPO / "scripts" / "evaluate.py"), *argv], cwd=REPO,
+                              capture_output=True, text=True, timeout=300)
+        code, stderr = proc.returncode, proc.stderr
+    else:  # its main(argv) in this process
+        from sg_stereo.evaluation import main
+
+        code, stderr = main(argv), capsys.readouterr().err
+    assert code == 2, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), stderr
+    assert "Traceback" not in stderr
     assert str(tmp_path / ("model" if missing == "model" else "no_such_kitti")) in lines[0]

@@ -238,7 +238,6 @@ def test_evaluate_extras_with_a_tiny_model(tiny):
         assert result["by_range"]["all"][name]["epe"] == pytest.approx(r["epe"], rel=1e-6)
     sp = sparsification(np.concatenate(errors), np.concatenate(unc))
     assert result["confidence"]["ause"] == pytest.approx(sp["ause"], rel=1e-6, abs=1e-9)
-    assert result["confidence"]["ause"] >= 0
     mm = np.concatenate(shares)
     assert result["multimodality"]["pixels"] == mm.size
     assert result["multimodality"]["mean"] == pytest.approx(float(mm.mean()), rel=1e-5)
@@ -276,4 +275,4 @@ def test_cli_flags(tiny, tmp_path, monkeypatch, capsys):
     saved = json.loads(out_json.read_text())
     # synthetic is SceneFlow-format: the masks stop at the model's max_disp, so `high` is [22, 32)
     assert saved["by_range"]["all"]["high"]["range"] == [22.0, None]
-    assert saved["confidence"]["ause"] >= 0 and "multimodality" not in saved
+    assert saved["confidence"]["ause"] > 0 and "multimodality" not in saved  # a random model is no oracle

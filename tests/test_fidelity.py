@@ -45,8 +45,13 @@ CLASSIFIER = {"psmnet": "classif3", "gwcnet-g": "classif3", "msnet2d": "classif3
 
 
 def backbone_params(*threads: int):
-    """Every backbone (x each thread count), PSMNet marked slow: its 256x512 float64 3D volumes take ~25 s a pass."""
-    combos = [(name, n) for name in REFERENCE_NAMES for n in threads] if threads else [(name,) for name in REFERENCE_NAMES]
+    """Every backbone (x each thread count), PSMNet marked slow: its 256x512 float64 3D volumes take ~30-70 s a
+    pass on 2 cores, so it runs at the largest thread count only (float64 results do not depend on it; the
+    other four backbones show that at every count)."""
+    if not threads:
+        combos = [(name,) for name in REFERENCE_NAMES]
+    else:
+        combos = [(name, n) for name in REFERENCE_NAMES for n in (threads if name != "psmnet" else threads[-1:])]
     return [pytest.param(*c, marks=pytest.mark.slow) if c[0] == "psmnet" else pytest.param(*c) for c in combos]
 
 

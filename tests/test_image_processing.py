@@ -107,6 +107,7 @@ def test_options_are_checked_once_per_call(monkeypatch):
     img = np.zeros((16, 16, 3), np.uint8)
     results = predictor.predict([img] * 3, [img] * 3, focal_length=[1.0, 2.0, 4.0], baseline=1.0, colormap="magma")
     assert calls == {"colormap": 1, "value_range": 1}
+    assert len(results) == 3
     for r, f in zip(results, (1.0, 2.0, 4.0)):
         np.testing.assert_array_equal(r.depth, disparity_to_depth(r.disparity, f, 1.0))
     with pytest.raises(ValueError, match="baseline must be a positive"):

@@ -11,6 +11,8 @@ Two kinds of models keep the tests fast on a small CPU:
 
 from __future__ import annotations
 
+import contextlib
+
 import importlib.util
 import math
 from pathlib import Path
@@ -447,7 +449,8 @@ def test_predict_script_single_and_folder(gwc_dir, pair, gwc_single, tmp_path, c
     assert (valid == (np.round(disp * 256) > 0)).all()
     assert np.abs(png[pos] - disp[pos]).max() <= 1 / 256
     color = cv2.imread(str(out / "scene_disp_color.png"))[:, :, ::-1]
-    np.testing.assert_array_equal(color, gwc_single.colored)
+    # the same colouring of disparities equal to 1e-5 px: at most one level off where a value sits on a step
+    assert np.abs(color.astype(int) - gwc_single.colored.astype(int)).max() <= 1
     np.testing.assert_allclose(read_pfm(out / "scene_uncertainty.pfm"), gwc_single.uncertainty, atol=1e-5, rtol=0)
     assert "scene_disp.pfm" in capsys.readouterr().out
 
@@ -508,6 +511,34 @@ def test_every_backbone_predicts_through_the_predictor(backbone, extra):
     np.testing.assert_allclose(res.disparity, out.disparity[0, ph - 27:, :45].numpy(), atol=1e-4)
 
 
+@contextlib.contextmanager
+def bf16_convolutions_accumulate_in_float32():
+    """On a CPU without native bf16, run each bf16 convolution as native bf16 hardware does: bf16 operands,
+    float32 arithmetic, a bf16 result. PyTorch's emulated bf16 convolutions take ~90x float32's time on AVX2
+    (PSMNet's 256x256 forward: over 4 minutes); every other operation still runs in bf16. A no-op where
+    the CPU has native bf16: there the real kernels run."""
+    from sg_stereo.optimization import cpu_has_native_bf16
+
+    if cpu_has_native_bf16():
+        yield
+        return
+
+    def via_float32(conv):
+        def run(x, weight, bias=None, *args, **kwargs):
+            if x.dtype != torch.bfloat16:
+                return conv(x, weight, bias, *args, **kwargs)
+            out = conv(x.float(), weight.float(), None if bias is None else bias.float(), *args, **kwargs)
+            return out.to(torch.bfloat16)
+
+        return run
+
+    names = ("conv2d", "conv3d", "conv_transpose2d", "conv_transpose3d")
+    with pytest.MonkeyPatch.context() as patch:
+        for name in names:
+            patch.setattr(F, name, via_float32(getattr(F, name)))
+        yield
+
+
 @pytest.mark.parametrize("backbone, extra", SMALL_CONFIGS)
 def test_every_backbone_runs_in_bfloat16(backbone, extra):
     """Every layer follows the model's dtype (IGEV's geometry lookup used to force float32)."""
@@ -516,7 +547,8 @@ def test_every_backbone_runs_in_bfloat16(backbone, extra):
     predictor = StereoPredictor(model, dtype="bfloat16")
     assert predictor.dtype == torch.bfloat16
     left, right = rand_pair(27, 45, seed=2)
-    res = predictor(left, right)
+    with bf16_convolutions_accumulate_in_float32():
+        res = predictor(left, right)
     assert res.disparity.shape == (27, 45)
     assert np.isfinite(res.disparity).all()
     assert np.isfinite(res.uncertainty).all()
@@ -535,6 +567,13 @@ def test_optimized_predictor_equals_the_plain_forward(backbone, extra):
     left, right = rand_pair(27, 45, seed=4)
     fast, plain = StereoPredictor(model), StereoPredictor(model, optimize=False)
     a, b = fast(left, right), plain(left, right)
+    # the default really ran the optimised copy (built on the first call), BatchNorm folded where it follows
+    # a convolution (all of them but IGEV's)
+    assert fast._optimized is not None and plain._optimized is None
+    optimized = fast._optimized[1]
+    assert optimized is not model and getattr(optimized, "is_inference_optimized", False)
+    if backbone != "igev":
+        assert not any(isinstance(m, (nn.BatchNorm2d, nn.BatchNorm3d)) for m in optimized.modules())
     np.testing.assert_allclose(a.disparity, b.disparity, atol=1e-3, rtol=0)
     np.testing.assert_allclose(a.uncertainty, b.uncertainty, atol=1e-3, rtol=0)
     with torch.no_grad():
@@ -543,11 +582,27 @@ def test_optimized_predictor_equals_the_plain_forward(backbone, extra):
     np.testing.assert_allclose(fast(left, right).disparity, plain(left, right).disparity, atol=1e-3, rtol=0)
 
 
-def test_auto_dtype_picks_bf16_only_where_it_is_fast():
-    from sg_stereo.optimization import cpu_has_native_bf16
+def _cpu_flags() -> set[str]:
+    """This CPU's feature flags, read here from ``/proc/cpuinfo`` (empty where there is none)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = f.read().splitlines()
+    except OSError:
+        return set()
+    return {flag for line in lines if line.split(":")[0].strip() == "flags" for flag in line.split(":", 1)[1].split()}
 
-    model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=16)).eval()
-    predictor = StereoPredictor(model, dtype="auto")
-    assert predictor.dtype == (torch.bfloat16 if cpu_has_native_bf16() else torch.float32)
+
+def test_auto_dtype_picks_bf16_only_where_it_is_fast(monkeypatch):
+    import sg_stereo.optimization as optimization
+
+    # the detection against the CPU's flags, read independently
+    assert optimization.cpu_has_native_bf16() == bool({"avx512_bf16", "amx_bf16"} & _cpu_flags())
+    # "auto" follows the detection: bf16 where the CPU has it, float32 where it does not
+    for native, expected in ((True, torch.bfloat16), (False, torch.float32)):
+        monkeypatch.setattr(optimization, "cpu_has_native_bf16", lambda native=native: native)
+        model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=16)).eval()
+        assert StereoPredictor(model, dtype="auto").dtype == expected
+    monkeypatch.undo()
+    predictor = StereoPredictor(SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=16)).eval(), dtype="auto")
     res = predictor(*rand_pair(20, 30, seed=1))
     assert np.isfinite(res.disparity).all()

@@ -114,7 +114,7 @@ def test_trilinear_regression_with_no_extension_is_the_plain_soft_argmax():
     up = F.interpolate(logits.unsqueeze(1), size=(192, 16, 32), mode="trilinear", align_corners=False).squeeze(1)
     p = F.softmax(up, 1)
     expected = torch.sum(p * torch.arange(192.0).view(1, 192, 1, 1), 1)
-    assert torch.equal(reg.disparity, expected)
+    torch.testing.assert_close(reg.disparity, expected, rtol=1e-6, atol=1e-5)  # the formula, not the same ops
     assert reg.probability.shape == (2, 192, 16, 32)
 
 

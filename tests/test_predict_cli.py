@@ -1,8 +1,14 @@
-"""scripts/predict.py as a command line (subprocesses): argument errors are one ``error:`` line with
-exit status 2, a folder with broken pairs writes the good pairs and names the broken ones (status 1)."""
+"""scripts/predict.py as a command line: argument errors are one ``error:`` line with exit status 2, a folder
+with broken pairs writes the good pairs and names the broken ones (status 1).
+
+The argument errors run ``main(argv)`` in this process (what the script runs; stdout and stderr captured, an
+escaping exception is a traceback and fails the test); the folder case runs the script itself in a
+subprocess, as does ``tests/test_cli.py`` for every sub-command."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
@@ -19,11 +25,26 @@ REPO = Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "scripts" / "predict.py"
 
 
-def run_predict(*args: str | Path) -> subprocess.CompletedProcess:
+def run_script(*args: str | Path) -> subprocess.CompletedProcess:
+    """``python scripts/predict.py ARGS`` in a subprocess."""
     pythonpath = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH")) if p)  # this checkout's sg_stereo
     env = dict(os.environ, PYTHONPATH=pythonpath, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
     return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], check=False, capture_output=True, text=True,
                           env=env, timeout=300)
+
+
+def run_predict(*args: str | Path) -> subprocess.CompletedProcess:
+    """``main(ARGS)`` of scripts/predict.py in this process: its exit status, stdout and stderr."""
+    from sg_stereo.inference.cli import main
+
+    argv = [str(a) for a in args]
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exit_:  # argparse's --help and exit paths
+            code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 2)
+    return subprocess.CompletedProcess([str(SCRIPT), *argv], code, out.getvalue(), err.getvalue())
 
 
 def assert_one_error_line(proc: subprocess.CompletedProcess, *fragments: str) -> str:
@@ -109,7 +130,7 @@ def test_folder_with_broken_pairs(model_dir, tmp_path):
         write_rgb(rd / name, np.roll(left, -2, axis=1))
     (ld / "b.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")  # unreadable left image
     write_rgb(rd / "d.png", np.zeros((21, 40, 3), np.uint8))  # right partner of another size
-    proc = run_predict(ld, rd, "--model", model_dir, "-o", out, "--batch-size", "2", "--device", "cpu")
+    proc = run_script(ld, rd, "--model", model_dir, "-o", out, "--batch-size", "2", "--device", "cpu")
     assert proc.returncode == 1, proc.stderr
     assert "Traceback" not in proc.stderr
     written = sorted(p.name for p in out.iterdir())

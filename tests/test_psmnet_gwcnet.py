@@ -64,14 +64,17 @@ def test_sg_mode_trains(name, size, max_disp):
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
     model.train()
     losses = []
-    for _ in range(3):
+    # PSMNet, the slowest network on a CPU, takes one step here: its loss falls over training steps in
+    # tests/test_training.py::test_every_backbone_trains[psmnet]
+    for _ in range(1 if name == "psmnet" else 3):
         out = model(left, right, disparity=gt)
         assert torch.isfinite(out.loss)
         opt.zero_grad()
         out.loss.backward()
         opt.step()
         losses.append(out.loss.item())
-    assert losses[-1] < losses[0]
+    if name != "psmnet":  # one step: nothing to compare (see above)
+        assert losses[-1] < losses[0], losses
     assert out.probability.shape == (left.shape[0], model.config.num_bins, *size)
     assert torch.allclose(out.probability.sum(1), torch.ones(left.shape[0], *size), atol=1e-5)
     assert len(out.head_probabilities) == len(model.config.head_weights)

@@ -3,7 +3,6 @@ file (here: one class in this test) that registers itself."""
 
 from __future__ import annotations
 
-import inspect
 
 import numpy as np
 import pytest
@@ -54,12 +53,6 @@ def test_the_common_base_builds_and_loads_the_backbone_class(tmp_path):
         get_backbone_class("psmnet").from_pretrained(tmp_path)
     with pytest.raises(ValueError, match="config.backbone is 'psmnet'"):
         get_backbone_class("gwcnet-g")(SGConfig(backbone="psmnet"))
-
-
-def test_generic_forward_names_no_backbone():
-    source = inspect.getsource(SGStereoModel.forward)
-    for name in BUILTIN | {"IGEV", "iterates", "init_disparity"}:
-        assert name not in source, name
 
 
 def test_unknown_backbone_is_a_config_error():

@@ -38,7 +38,7 @@ def test_plan_is_an_equal_budget():
 def test_quick_run_writes_table_results_and_curves(tmp_path):
     bench = load_benchmark()
     out = tmp_path / "ablation"
-    assert bench.main(["--out", str(out), "--quick"]) == 0
+    assert bench.main(["--out", str(out), "--quick", "--jobs", "2"]) == 0  # two one-thread runs at a time
     results = json.loads((out / "results.json").read_text())
     rows = results["table"]
     assert set(rows) == {"gwcnet-g | baseline", "gwcnet-g | sg", "gwcnet-g | sg+head-init, sigma 1.0"}

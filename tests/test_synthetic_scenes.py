@@ -130,9 +130,7 @@ def test_occlusion_of_a_hand_built_scene_is_exact(square, d_b, d_f):
 # Natural textures
 # --------------------------------------------------------------------------------------------
 def test_allow_list_never_contains_the_evaluation_pair():
-    names = [n.lower() for n in NATURAL_TEXTURE_FILES]
-    assert not any("motorcycle" in n for n in names)
-    assert not any(n.startswith(("motorcycle_left", "motorcycle_right", "motorcycle_disp")) for n in names)
+    assert not any("motorcycle" in n.lower() for n in NATURAL_TEXTURE_FILES)
     paths = natural_texture_paths()
     assert len(paths) >= 10
     assert {p.name for p in paths} <= set(NATURAL_TEXTURE_FILES)

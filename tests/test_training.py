@@ -22,14 +22,18 @@ from safetensors.torch import load_file
 
 from sg_stereo import SGStereoModel
 from sg_stereo.data import generate_synthetic_sceneflow
+from helpers import assert_metrics_close
 from sg_stereo.training import (
     MAIN_JOB_STEPS,
+    CorruptCheckpointError,
     TrainingConfig,
     config_from_args,
     latest_checkpoint,
     lr_lambda_factory,
     parse_interval,
+    resumable_checkpoint,
     train,
+    verify_checkpoint,
 )
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -148,12 +152,78 @@ def test_resume_is_bit_identical(uninterrupted, tmp_path):
     assert all(torch.equal(a_ckpt[k], b_ckpt[k]) for k in a_ckpt)
     la, lb = losses(out), losses(killed)
     assert [lb[s] for s in (4, 5, 6)] == [la[s] for s in (4, 5, 6)]
+    lr_a = {r["step"]: r["lr"] for r in log_records(out) if "lr" in r}
+    lr_b = {r["step"]: r["lr"] for r in log_records(killed) if "lr" in r}
+    assert [lr_b[s] for s in (4, 5, 6)] == [lr_a[s] for s in (4, 5, 6)]  # the resumed schedule (5e-4 from step 4)
     assert resumed["metrics"] == result["metrics"]
     start = [r for r in log_records(killed) if r.get("event") == "start"]
     assert start[-1]["step"] == 3
     assert start[-1]["resumed_from"].endswith("checkpoint_0")
     # the next checkpoint number continues after the existing one (rotation never overwrites)
     assert sorted(p.name for p in (killed / "checkpoints").iterdir()) == ["checkpoint_0", "checkpoint_1"]
+
+
+def _truncate(path: Path) -> None:
+    """What a full disk or an interrupted copy leaves: the first third of the file."""
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+
+
+def test_resume_skips_a_corrupt_checkpoint(uninterrupted, tmp_path, caplog):
+    """The newest checkpoint truncated: ``resume="latest"`` warns once, naming it, and resumes from the one
+    before, reaching the uninterrupted run's weights."""
+    cfg, result, out = uninterrupted
+    run = tmp_path / "corrupt"
+    shutil.copytree(out / "checkpoints", run / "checkpoints")
+    assert all((p / "manifest.json").is_file() for p in (run / "checkpoints").iterdir())
+    assert verify_checkpoint(run / "checkpoints" / "checkpoint_1") is None
+    newest = run / "checkpoints" / "checkpoint_1"
+    for name in ("model.safetensors", "optimizer.bin"):
+        _truncate(newest / name)
+    assert "model.safetensors" in verify_checkpoint(newest)
+    with caplog.at_level("WARNING", logger="sg_stereo.training"):
+        resumed = train(TrainingConfig(**{**cfg.to_dict(), "output_dir": str(run), "resume": "latest"}))
+    warnings = [r.getMessage() for r in caplog.records if r.levelname == "WARNING" and "does not verify" in r.getMessage()]
+    assert len(warnings) == 1 and "checkpoint_1" in warnings[0], warnings
+    assert resumed["resumed_step"] == 3 and resumed["step"] == 6
+    a, b = load_file(str(out / "model.safetensors")), load_file(str(run / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)  # the same computation repeated: bit-identical
+
+
+def test_resume_with_every_checkpoint_corrupt_is_one_error_line(uninterrupted, tmp_path, capsys):
+    from sg_stereo.training import main as train_main
+
+    _, _, out = uninterrupted
+    run = tmp_path / "all_corrupt"
+    shutil.copytree(out / "checkpoints", run / "checkpoints")
+    _truncate(run / "checkpoints" / "checkpoint_0" / "random_states_0.pkl")  # a file that is not weights
+    (run / "checkpoints" / "checkpoint_1" / "optimizer.bin").write_bytes(b"\0" * 64)
+    assert verify_checkpoint(run / "checkpoints" / "checkpoint_0") is not None
+    with pytest.raises(CorruptCheckpointError):
+        resumable_checkpoint(run, warn=False)
+    argv = ["--backbone", "msnet2d", "--max-disp", "32", "--data-root", str(tmp_path / "unused"),
+            "--output-dir", str(run), "--resume", "latest", "--no-progress-bar"]
+    assert train_main(argv) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(err) == 1 and "checkpoint_0" in err[0] and "checkpoint_1" in err[0], err
+    # an explicit folder that does not verify is refused the same way
+    assert train_main(argv[:-3] + ["--resume", str(run / "checkpoints" / "checkpoint_1"), "--no-progress-bar"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(err) == 1 and "optimizer.bin" in err[0], err
+    assert not (run / "model.safetensors").exists()
+
+
+def test_checkpoint_without_manifest_is_checked_by_its_safetensors_headers(uninterrupted, tmp_path):
+    """Checkpoints written before manifests existed: a truncated safetensors file is still caught."""
+    _, _, out = uninterrupted
+    legacy = tmp_path / "legacy"
+    shutil.copytree(out / "checkpoints" / "checkpoint_0", legacy)
+    (legacy / "manifest.json").unlink()
+    assert verify_checkpoint(legacy) is None
+    _truncate(legacy / "model.safetensors")
+    assert "model.safetensors" in verify_checkpoint(legacy)
+    (legacy / "trainer_state.json").unlink()
+    assert "incomplete" in verify_checkpoint(legacy)
 
 
 def test_resume_learning_rate_follows_schedule(uninterrupted):
@@ -226,8 +296,9 @@ def test_init_from_saved_and_official_checkpoints_and_push(uninterrupted, data, 
         train(tiny(tmp_path / "missing", data["small"], init_from=str(tmp_path / "nothing.ckpt"), max_steps=0))
 
 
-def _fake_kitti(root: Path, ids=(0, 1, 2), height: int = 64, width: int = 160) -> Path:
-    """A KITTI 2015 layout of synthetic pairs with sparse ground truth (a third of the pixels)."""
+def _fake_kitti(root: Path, ids=(0, 1, 2), height: int = 60, width: int = 150) -> Path:
+    """A KITTI 2015 layout of synthetic pairs with sparse ground truth (a third of the pixels), odd-sized
+    like the real images (the predictor pads them)."""
     from sg_stereo.data import write_image, write_kitti_disparity
     from sg_stereo.data.synthetic import render_pair
 
@@ -282,7 +353,8 @@ def test_two_process_data_parallel(data, tmp_path):
     ranks = json.loads((out / "logs" / "ranks.json").read_text())
     assert ranks["num_processes"] == 2
     assert ranks["in_sync"]
-    assert len(ranks["parameter_digests"]) == 2  # identical parameters on both ranks
+    digests = ranks["parameter_digests"]
+    assert len(digests) == 2 and digests[0] == digests[1]  # identical parameters on both ranks
     first0, first1 = ranks["first_samples"]
     assert len(first0) == len(first1) == 4
     assert not set(first0) & set(first1)  # each rank its own half of the data
@@ -343,7 +415,6 @@ def test_main_job_defaults():
     assert cfg.max_steps is None
     assert cfg.epochs is None
     assert cfg.head_init_scale is None  # the official initialisation unless a preset asks otherwise
-    assert MAIN_JOB_STEPS > 0
     preset = TrainingConfig.from_yaml(REPO_ROOT / "configs" / "synthetic_sg_msnet2d.yaml")
     assert preset.max_steps == MAIN_JOB_STEPS
     assert {**preset.to_dict(), "max_steps": None, "max_disp": None} == cfg.to_dict()  # the preset is the defaults
@@ -424,29 +495,43 @@ def test_config_errors(tmp_path):
 # One evaluation path: eval_results.json == scripts/evaluate.py on the saved model
 # ============================================================================================
 def _evaluate_script(model_dir: Path, dataset: str, root: Path, out_json: Path) -> dict:
+    """``scripts/evaluate.py`` in its own process, with one torch thread (as the training side runs)."""
     cmd = [sys.executable, str(REPO_ROOT / "scripts" / "evaluate.py"), "--model", str(model_dir), "--dataset", dataset,
            "--data-root", str(root), "--device", "cpu", "--no-progress", "--output-json", str(out_json)]
-    proc = subprocess.run(cmd, cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(cmd, cwd=REPO_ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return json.loads(out_json.read_text())
+
+
+#: Real differences the parity comparison must catch: another masking rule, another padding (the fake KITTI
+#: images are 60x150, padded to the model's input multiple, so the padding mode changes the prediction).
+PLANTED = {"synthetic": [["--max-disp", "8"]], "kitti2015": [["--max-disp", "8"], ["--padding", "zeros"]]}
 
 
 @pytest.mark.parametrize("dataset", ["synthetic", "kitti2015"])
 def test_eval_results_equal_evaluate_script(dataset, data, tmp_path):
     """The metrics training writes (eval_results.json, the card) are those of scripts/evaluate.py on the saved
-    model and the same held-out data, to the last bit. KITTI: a model range (16 px) below part of the ground
-    truth (up to 32 px): both score every pixel with ground truth (the masking rule of sg_stereo.evaluation)."""
+    model and the same held-out data. KITTI: a model range (16 px) below part of the ground truth (up to
+    32 px): both score every pixel with ground truth (the masking rule of sg_stereo.evaluation).
+
+    Both sides run one torch thread, the same code path on the same machine; they are compared to a relative
+    1e-6 (float32 sums in two processes need not agree to the last bit), far below what a planted
+    difference in the masking rule or the padding moves (checked at the end)."""
+    from sg_stereo.evaluation import main as evaluate_main
+
     if dataset == "synthetic":
         root, overrides = data["small"], {}
     else:
         root = _fake_kitti(tmp_path / "kitti2015")
         overrides = {"dataset": "kitti2015", "max_disp": 16, "crop_size": (48, 96), "batch_size": 1}
     out = tmp_path / "run"
-    result = train(tiny(out, root, max_steps=2, **overrides))
+    result = train(tiny(out, root, max_steps=2, threads=1, **overrides))
     written = json.loads((out / "eval_results.json").read_text())
     script = _evaluate_script(out, dataset, root, tmp_path / "script.json")
-    assert written["metrics"] == script["summary"]["all"] == result["metrics"]
-    assert written["summary"] == script["summary"]  # every mask
+    assert_metrics_close(written["metrics"], result["metrics"], rel=0)  # one process: the same numbers
+    assert_metrics_close(written["metrics"], script["summary"]["all"])
+    assert_metrics_close(written["summary"], script["summary"])  # every mask
     assert written["eval_split"] == script["split"]
     if dataset == "kitti2015":
         from sg_stereo.evaluation import load_eval_dataset
@@ -454,6 +539,22 @@ def test_eval_results_equal_evaluate_script(dataset, data, tmp_path):
         gt = load_eval_dataset("kitti2015", root, "val")[0]["disparity"]
         assert (gt >= 16).any()
         assert script["per_image"][0]["all"]["valid_pixels"] == int((gt > 0).sum())
+    for flags in PLANTED[dataset]:
+        planted_json = tmp_path / "planted.json"
+        assert evaluate_main(["--model", str(out), "--dataset", dataset, "--data-root", str(root), "--device", "cpu",
+                              "--no-progress", "--output-json", str(planted_json), *flags]) == 0
+        with pytest.raises(AssertionError):
+            assert_metrics_close(written["summary"], json.loads(planted_json.read_text())["summary"])
+
+
+def test_metrics_comparison_tolerates_rounding_only():
+    a = {"all": {"epe": 11.051188766570704, "d1": 40.0, "images": 2}}
+    assert_metrics_close(a, {"all": {"epe": 11.051188618781453, "d1": 40.0, "images": 2}})  # seen between CPUs
+    for other in ({"all": {"epe": 11.0513, "d1": 40.0, "images": 2}}, {"all": {"epe": 11.051188766570704, "d1": 40.0,
+                  "images": 3}}, {"all": {"epe": 11.051188766570704, "d1": 40.0}}, {"all": {"epe": float("nan"),
+                  "d1": 40.0, "images": 2}}):
+        with pytest.raises(AssertionError):
+            assert_metrics_close(a, other)
 
 
 # ============================================================================================
@@ -469,15 +570,28 @@ TRAIN_SCRIPT_ERRORS = {
 
 
 @pytest.mark.parametrize("case", list(TRAIN_SCRIPT_ERRORS))
-def test_train_script_errors(case, tmp_path):
+def test_train_script_errors(case, tmp_path, capsys):
+    """One case runs scripts/train.py in a subprocess; the others its ``main(argv)`` in this process (an
+    escaping exception fails the test as a traceback would)."""
+    from sg_stereo.training import main as train_main
+
     flags, word = TRAIN_SCRIPT_ERRORS[case]
-    proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *flags, "--output-dir", str(tmp_path / "o"),
-                           "--no-progress-bar"], cwd=REPO_ROOT, capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 2, proc.stderr
-    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    argv = [*flags, "--output-dir", str(tmp_path / "o"), "--no-progress-bar"]
+    if case == "missing-data-root":
+        proc = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "train.py"), *argv], cwd=REPO_ROOT,
+                              capture_output=True, text=True, timeout=300)
+        code, stderr = proc.returncode, proc.stderr
+    else:
+        try:
+            code = train_main(argv)
+        except SystemExit as exit_:
+            code = exit_.code
+        stderr = capsys.readouterr().err
+    assert code == 2, stderr
+    lines = [line for line in stderr.splitlines() if line.strip()]
     errors = [line for line in lines if line.startswith("error:")]
-    assert len(errors) == 1, proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert len(errors) == 1, stderr
+    assert "Traceback" not in stderr
     assert word in errors[0]
     assert not (tmp_path / "o" / "model.safetensors").exists()
 

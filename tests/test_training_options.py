@@ -17,6 +17,8 @@ from sg_stereo.training import TrainingConfig, train
 from sg_stereo.training.models import logit_layers, scale_logit_layers
 from sg_stereo.training.schedules import sigma_at
 
+pytestmark = pytest.mark.usefixtures("single_thread")  # small runs: one thread, restored after the module
+
 
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory):
@@ -56,6 +58,18 @@ def test_logit_layers_are_the_classifiers_last_convolutions(backbone, expected):
     assert all(m.out_channels == (bins if isinstance(m, torch.nn.Conv2d) else 1) for m in layers.values())
 
 
+def test_head_rescale_zeroes_a_classifier_bias():
+    """Every built-in classifier convolution has no bias; a network whose classifier has one gets it zeroed."""
+    net = torch.nn.Module()
+    net.classif0 = torch.nn.Sequential(torch.nn.Conv3d(4, 4, 3), torch.nn.ReLU(), torch.nn.Conv3d(4, 1, 3, bias=True))
+    torch.nn.init.constant_(net.classif0[2].bias, 0.3)
+    weight = net.classif0[2].weight.detach().clone()
+    with torch.no_grad():
+        assert scale_logit_layers(net, 0.1) == ["classif0.2"]  # the last convolution of the classifier
+    assert torch.equal(net.classif0[2].bias, torch.zeros(1))
+    torch.testing.assert_close(net.classif0[2].weight, weight * 0.1)
+
+
 def test_head_init_scale_widens_the_initial_distributions():
     torch.manual_seed(0)
     x = torch.rand(2, 3, 32, 64) * 2 - 1
@@ -86,7 +100,6 @@ def test_validation_of_the_new_options(tmp_path, small_set):
 
 
 def test_warmup_loss_trains_the_first_steps_with_it_and_saves_the_model_loss(tmp_path, small_set):
-    torch.set_num_threads(1)
     warm = train(tiny(tmp_path / "warm", small_set, loss="sg", warmup_loss="smooth_l1", warmup_loss_steps=1,
                       max_steps=2, eval_split="none"))
     plain = train(tiny(tmp_path / "plain", small_set, loss="smooth_l1", max_steps=1, eval_split="none"))
@@ -107,7 +120,6 @@ def test_sigma_schedule_decays_geometrically_to_sigma():
 
 
 def test_sigma_schedule_trains_wide_first_and_saves_the_model_sigma(tmp_path, small_set):
-    torch.set_num_threads(1)
     sched = train(tiny(tmp_path / "sched", small_set, loss="sg", sigma_start=4.0, sigma_schedule_steps=2, max_steps=2,
                        eval_split="none"))
     wide = train(tiny(tmp_path / "wide", small_set, loss="sg", sigma=4.0, max_steps=1, eval_split="none"))
@@ -123,9 +135,23 @@ def test_sigma_schedule_trains_wide_first_and_saves_the_model_sigma(tmp_path, sm
             tiny(tmp_path, small_set, **bad).validate()
 
 
-def test_channels_last_training_saves_a_loadable_model(tmp_path, small_set):
-    torch.set_num_threads(1)
+def test_channels_last_training_saves_a_loadable_model(tmp_path, small_set, monkeypatch):
+    import sg_stereo.optimization as optimization
+
+    real, layouts = optimization.use_channels_last, []
+
+    def spy(model, *args, **kwargs):  # record the layout a convolution sees in the training forward passes
+        switched = real(model, *args, **kwargs)
+        conv = [m for m in model.modules() if isinstance(m, torch.nn.Conv2d)][1]
+        conv.register_forward_pre_hook(lambda m, inputs: layouts.append(
+            (inputs[0].is_contiguous(memory_format=torch.channels_last),
+             m.weight.is_contiguous(memory_format=torch.channels_last))))
+        return switched
+
+    monkeypatch.setattr(optimization, "use_channels_last", spy)
     train(tiny(tmp_path / "cl", small_set, backbone="msnet2d", channels_last=True, eval_split="none"))
+    assert len(layouts) >= 2 and all(x and w for x, w in layouts), layouts  # every step ran channels-last
+    monkeypatch.undo()
     train(tiny(tmp_path / "plain", small_set, backbone="msnet2d", eval_split="none"))
     cl, plain = step_losses(tmp_path / "cl"), step_losses(tmp_path / "plain")
     # the same network and batch in another memory layout (random-init MSNet2D amplifies float32 rounding)
@@ -151,7 +177,6 @@ def test_constant_prediction_by_hand():
 
 
 def test_a_run_reports_the_constant_prediction(tmp_path, small_set):
-    torch.set_num_threads(1)
     result = train(tiny(tmp_path / "run", small_set, max_steps=1))
     constant = result["constant_prediction"]["all"]
     assert constant["epe"] > 0 and 0 < constant["value"] < 32

@@ -38,12 +38,16 @@ from .arguments import (
     config_from_args,
 )
 from .checkpoints import (
+    CHECKPOINT_MANIFEST_FILE,
     CHECKPOINT_STATE_FILE,
+    CorruptCheckpointError,
     TrainerState,
     checkpoint_dirs,
     latest_checkpoint,
     push_model_to_hub,
+    resumable_checkpoint,
     save_model_directory,
+    verify_checkpoint,
 )
 from .cli import main
 from .data import EpochShuffleSampler, StereoTrainingSet, ensure_synthetic, synthetic_root, training_transform
@@ -54,9 +58,11 @@ from .run_logging import RunLogger
 from .schedules import build_scheduler, lr_lambda_factory, parse_interval
 
 __all__ = [
-    "AUGMENTATIONS", "CHECKPOINT_STATE_FILE", "DATASETS", "MAIN_JOB_STEPS", "MIXED_PRECISION", "REPORT_TO",
-    "EpochShuffleSampler", "RunLogger", "StereoTrainingSet", "TrainerState", "TrainingConfig", "build_arg_parser",
-    "build_model", "build_scheduler", "checkpoint_dirs", "config_from_args", "ensure_synthetic", "evaluate_held_out",
-    "held_out_set", "held_out_split", "latest_checkpoint", "lr_lambda_factory", "main", "parameter_digest",
-    "parse_interval", "push_model_to_hub", "save_model_directory", "synthetic_root", "train", "training_transform",
+    "AUGMENTATIONS", "CHECKPOINT_MANIFEST_FILE", "CHECKPOINT_STATE_FILE", "DATASETS", "MAIN_JOB_STEPS",
+    "MIXED_PRECISION", "REPORT_TO", "CorruptCheckpointError", "EpochShuffleSampler", "RunLogger",
+    "StereoTrainingSet", "TrainerState", "TrainingConfig", "build_arg_parser", "build_model", "build_scheduler",
+    "checkpoint_dirs", "config_from_args", "ensure_synthetic", "evaluate_held_out", "held_out_set",
+    "held_out_split", "latest_checkpoint", "lr_lambda_factory", "main", "parameter_digest", "parse_interval",
+    "push_model_to_hub", "resumable_checkpoint", "save_model_directory", "synthetic_root", "train",
+    "training_transform", "verify_checkpoint",
 ]

@@ -1,8 +1,10 @@
 """What a run writes: ``save_state`` checkpoints (with :class:`TrainerState`) and the model directory.
 
 * ``output_dir/checkpoints/checkpoint_N``: ``accelerator.save_state`` (model, optimiser, scheduler, RNG
-  states, :class:`TrainerState`) plus ``trainer_state.json``, written last: a folder without it is an
-  interrupted save and is never resumed from.
+  states, :class:`TrainerState`), ``trainer_state.json``, then ``manifest.json`` (every file's size and
+  SHA-256), written last: a folder without it is an interrupted save. Before resuming, the checkpoint is
+  verified against its manifest (:func:`verify_checkpoint`); ``resume="latest"`` falls back to the newest
+  checkpoint that verifies (:func:`resumable_checkpoint`), with a warning naming each one it skips.
 * ``output_dir``: ``save_pretrained`` of the model, ``README.md`` (model card), ``training_config.json``
   and ``eval_results.json``.
 """
@@ -10,14 +12,24 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import logging
 import os
 import re
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Optional
 
 CHECKPOINT_STATE_FILE = "trainer_state.json"
+CHECKPOINT_MANIFEST_FILE = "manifest.json"
+
+logger = logging.getLogger("sg_stereo.training")
+
+
+class CorruptCheckpointError(RuntimeError):
+    """No checkpoint to resume from verifies (truncated, altered or missing files)."""
 
 
 @dataclass
@@ -64,9 +76,106 @@ def checkpoint_dirs(output_dir: str | os.PathLike) -> list[Path]:
 
 
 def latest_checkpoint(output_dir: str | os.PathLike) -> Optional[Path]:
-    """The newest complete checkpoint (one whose ``trainer_state.json`` was written), or None."""
+    """The newest complete checkpoint (one whose ``trainer_state.json`` was written), or None. Its files are
+    not read: :func:`resumable_checkpoint` is the one that verifies them."""
     complete = [p for p in checkpoint_dirs(output_dir) if (p / CHECKPOINT_STATE_FILE).is_file()]
     return complete[-1] if complete else None
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _checkpoint_files(path: Path) -> list[Path]:
+    return sorted(p for p in path.rglob("*") if p.is_file() and p.name != CHECKPOINT_MANIFEST_FILE)
+
+
+def write_manifest(path: str | os.PathLike) -> Path:
+    """Write ``path/manifest.json``: the size and SHA-256 of every other file of the checkpoint (atomically,
+    through a temporary file, so that a manifest on disk is always whole)."""
+    path = Path(path)
+    files = {p.relative_to(path).as_posix(): {"size": p.stat().st_size, "sha256": _sha256(p)}
+             for p in _checkpoint_files(path)}
+    tmp = path / (CHECKPOINT_MANIFEST_FILE + ".tmp")
+    tmp.write_text(json.dumps({"format": 1, "files": files}, indent=1) + "\n")
+    os.replace(tmp, path / CHECKPOINT_MANIFEST_FILE)
+    return path / CHECKPOINT_MANIFEST_FILE
+
+
+def _safetensors_problem(path: Path) -> Optional[str]:
+    """Why ``path`` is not a whole safetensors file (its header and the data size it declares), or None."""
+    size = path.stat().st_size
+    try:
+        with open(path, "rb") as f:
+            (n,) = struct.unpack("<Q", f.read(8))
+            if n > size - 8:
+                return f"{path.name}: {size} bytes, shorter than its own header"
+            header = json.loads(f.read(n))
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return f"{path.name}: not a safetensors file (unreadable header)"
+    end = max((int(v["data_offsets"][1]) for k, v in header.items() if k != "__metadata__"), default=0)
+    if 8 + n + end != size:
+        return f"{path.name}: {size} bytes, its header declares {8 + n + end}"
+    return None
+
+
+def verify_checkpoint(path: str | os.PathLike) -> Optional[str]:
+    """Why the checkpoint folder ``path`` cannot be resumed from, or None when it verifies.
+
+    A checkpoint with a manifest must have every listed file at its size and SHA-256. One written before
+    manifests existed (it has ``trainer_state.json`` but no manifest) is checked structurally: every
+    safetensors file must be as long as its header declares.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        return "no such folder"
+    if not (path / CHECKPOINT_STATE_FILE).is_file():
+        return f"incomplete save (no {CHECKPOINT_STATE_FILE})"
+    manifest = path / CHECKPOINT_MANIFEST_FILE
+    if not manifest.is_file():
+        for p in _checkpoint_files(path):
+            if p.suffix == ".safetensors" and (problem := _safetensors_problem(p)):
+                return problem
+        return None
+    try:
+        files = json.loads(manifest.read_text())["files"]
+    except (ValueError, KeyError, TypeError):
+        return f"{CHECKPOINT_MANIFEST_FILE} is unreadable"
+    for name, entry in files.items():
+        f = path / name
+        if not f.is_file():
+            return f"{name} is missing"
+        if f.stat().st_size != entry["size"]:
+            return f"{name} has {f.stat().st_size} bytes, the manifest says {entry['size']}"
+        if _sha256(f) != entry["sha256"]:
+            return f"{name} does not match its SHA-256 in the manifest"
+    return None
+
+
+def resumable_checkpoint(output_dir: str | os.PathLike, warn: bool = True) -> Optional[Path]:
+    """The newest checkpoint under ``output_dir`` that verifies (:func:`verify_checkpoint`); None when there
+    is none at all. Each newer one that fails is named in one warning line (``warn``).
+
+    Raises:
+        CorruptCheckpointError: there are complete checkpoints, and none of them verifies.
+    """
+    complete = [p for p in checkpoint_dirs(output_dir) if (p / CHECKPOINT_STATE_FILE).is_file()]
+    skipped = []
+    for path in reversed(complete):
+        problem = verify_checkpoint(path)
+        if problem is None:
+            return path
+        skipped.append(f"{path.name} ({problem})")
+        if warn:
+            logger.warning("checkpoint %s does not verify, skipping it: %s", path, problem)
+    if skipped:
+        raise CorruptCheckpointError(f"no checkpoint in {Path(output_dir) / 'checkpoints'} verifies: "
+                                     + "; ".join(skipped))
+    return None
 
 
 def next_checkpoint_number(output_dir: str | os.PathLike) -> int:
@@ -76,13 +185,16 @@ def next_checkpoint_number(output_dir: str | os.PathLike) -> int:
 
 
 def save_checkpoint(accelerator, state: TrainerState, total_steps: int, config: dict[str, Any]) -> Optional[Path]:
-    """``save_state`` into the next ``checkpoint_N`` (every process), then ``trainer_state.json`` (main)."""
+    """``save_state`` into the next ``checkpoint_N`` (every process), then ``trainer_state.json`` and the
+    manifest (main process, once every process has written its files)."""
     path = Path(accelerator.project_dir) / "checkpoints" / f"checkpoint_{accelerator.save_iteration}"
     accelerator.save_state()
+    accelerator.wait_for_everyone()
     if accelerator.is_main_process:
         (path / CHECKPOINT_STATE_FILE).write_text(json.dumps(
             {"step": state.step, "epoch": state.epoch, "batch_in_epoch": state.batch_in_epoch,
              "total_steps": total_steps, "config": config}, indent=2) + "\n")
+        write_manifest(path)
     accelerator.wait_for_everyone()
     return path
 

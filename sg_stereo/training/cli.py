@@ -8,6 +8,7 @@ from typing import Optional, Sequence
 
 from ..data.formats import StereoDataError
 from .arguments import config_from_args
+from .checkpoints import CorruptCheckpointError
 from .loop import train
 
 
@@ -27,7 +28,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         return fail(error)
     try:
         result = train(cfg)
-    except (StereoDataError, FileNotFoundError, FileExistsError) as error:  # a dataset or init_from path
+    except (StereoDataError, FileNotFoundError, FileExistsError, CorruptCheckpointError) as error:
+        # a dataset or init_from path, or no checkpoint to resume from that verifies
         return fail(error)
     if result["is_main_process"]:
         def epe(m: Optional[dict]) -> str:

@@ -9,6 +9,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from .arguments import TrainingConfig
 from .checkpoints import push_model_to_hub
 from .models import parameter_digest
@@ -24,8 +26,16 @@ def train(cfg: TrainingConfig) -> dict[str, Any]:
 
     Call it once per process as ``scripts/train.py`` does (under ``accelerate launch`` every process runs it).
     Accelerate keeps process-wide state: later calls in the same Python process must use the same
-    ``mixed_precision`` and ``cpu`` settings.
+    ``mixed_precision`` and ``cpu`` settings. The torch thread count ``cfg.threads`` sets is restored on return.
     """
+    threads_before = torch.get_num_threads()  # ``cfg.threads`` holds for this run only
+    try:
+        return _train(cfg)
+    finally:
+        torch.set_num_threads(threads_before)
+
+
+def _train(cfg: TrainingConfig) -> dict[str, Any]:
     run = start_run(cfg)
     acc, model, state = run.accelerator, run.model, run.state
     if run.resume_from is None and cfg.eval_before_training:

@@ -15,8 +15,8 @@ import torch
 
 from ..modeling_sg import count_parameters
 from .arguments import MAIN_JOB_STEPS, TrainingConfig
-from .checkpoints import (TrainerState, latest_checkpoint, next_checkpoint_number, save_checkpoint,
-                          save_model_directory)
+from .checkpoints import (CorruptCheckpointError, TrainerState, next_checkpoint_number, resumable_checkpoint,
+                          save_checkpoint, save_model_directory, verify_checkpoint)
 from .data import ensure_synthetic, training_loader, training_set
 from .held_out import evaluate_held_out, held_out_set, held_out_split
 from .models import build_model, build_optimizer
@@ -140,10 +140,15 @@ def _resume_target(cfg: TrainingConfig, accelerator) -> Optional[Path]:
     """The checkpoint to resume from (None: a fresh start, after clearing old runs with ``overwrite_output_dir``)."""
     output_dir = Path(cfg.output_dir)
     resume_from = None
-    if cfg.resume:
-        resume_from = latest_checkpoint(output_dir) if cfg.resume == "latest" else Path(cfg.resume)
+    if cfg.resume == "latest":  # the newest checkpoint that verifies; a warning for each newer one that does not
+        resume_from = resumable_checkpoint(output_dir, warn=accelerator.is_main_process)
         if resume_from is None:
             logger.info("resume=latest: no checkpoint in %s, starting from scratch", output_dir / "checkpoints")
+    elif cfg.resume:
+        resume_from = Path(cfg.resume)
+        problem = verify_checkpoint(resume_from)
+        if problem is not None:
+            raise CorruptCheckpointError(f"resume={cfg.resume}: the checkpoint does not verify: {problem}")
     if resume_from is None and cfg.overwrite_output_dir and accelerator.is_main_process:
         for sub in ("checkpoints", "logs"):
             shutil.rmtree(output_dir / sub, ignore_errors=True)
