@@ -275,9 +275,8 @@ def main(argv=None) -> int:
     except SystemExit as e:  # argparse: 0 for --help, 2 for a usage error
         return int(e.code or 0)
 
-    import torch
-
     from sg_stereo.pretrained import default_model_path
+    from sg_stereo.threads import torch_threads
 
     try:
         model = args.model if args.model is not None else default_model_path()
@@ -288,14 +287,13 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
 
-    threads_before = (torch.get_num_threads(), cv2.getNumThreads())
-    torch.set_num_threads(args.threads)
+    cv2_threads = cv2.getNumThreads()
     cv2.setNumThreads(args.threads)
-    try:
-        return _run(args, model, left, right, gt)
-    finally:  # main() may be called in-process (the tests): leave the thread counts as they were
-        torch.set_num_threads(threads_before[0])
-        cv2.setNumThreads(threads_before[1])
+    try:  # main() may be called in-process (the tests): leave the thread counts as they were
+        with torch_threads(args.threads):
+            return _run(args, model, left, right, gt)
+    finally:
+        cv2.setNumThreads(cv2_threads)
 
 
 def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) -> int:

@@ -204,22 +204,16 @@ def diagnose(run: Run, root: Path, steps: int) -> Optional[dict]:
         return json.loads(cache.read_text())
     if finished(run, root, steps) is None:
         return None
-    import torch
-
     from sg_stereo.evaluation import evaluate
+    from sg_stereo.threads import torch_threads
     from sg_stereo.training.arguments import config_from_args
     from sg_stereo.training.held_out import held_out_set, held_out_split
 
     cfg = config_from_args(command(run, root)[2:])
     dataset = held_out_set(cfg, held_out_split(cfg), float(cfg.resolved_max_disp))
-    threads_before = torch.get_num_threads()
-    if run.flags.get("threads"):
-        torch.set_num_threads(int(run.flags["threads"]))
-    try:  # called in-process by the tests too: leave the thread count as it was
+    with torch_threads(run.flags.get("threads")):  # called in-process by the tests too
         result = evaluate(str(run.out_dir(root)), dataset, dataset_name=cfg.dataset, by_range=True, confidence=True,
                           multimodality=True, multimodality_radius=MULTIMODALITY_RADIUS)
-    finally:
-        torch.set_num_threads(threads_before)
     conf, by_range = result["confidence"] or {}, result["by_range"]["all"]
     record = {"epe": result["summary"]["all"]["epe"], "ause": conf.get("ause"), "ause_normalized": conf.get("ause_normalized"),
               "multimodality": result["multimodality"]["mean"],

@@ -38,6 +38,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 import sg_ablation  # noqa: E402
 from sg_stereo.data import collate  # noqa: E402
 from sg_stereo.modeling_sg import SGStereoModel  # noqa: E402
+from sg_stereo.threads import torch_threads  # noqa: E402
 from sg_stereo.training.arguments import config_from_args  # noqa: E402
 from sg_stereo.training.data import synthetic_root, training_set  # noqa: E402
 from sg_stereo.training.models import build_model, logit_layers  # noqa: E402
@@ -130,12 +131,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         budget.steps = args.steps
     if args.quick:
         args.backbones = args.backbones[:1]
-    threads_before = torch.get_num_threads()
-    torch.set_num_threads(budget.threads or threads_before)
-    try:  # main() is called in-process by the tests too: leave the thread count as it was
+    with torch_threads(budget.threads):  # main() is called in-process by the tests too
         return _diagnose_runs(args, budget)
-    finally:
-        torch.set_num_threads(threads_before)
 
 
 def _diagnose_runs(args, budget) -> int:

@@ -7,7 +7,6 @@ float64 outputs (see its README); the reference weights are re-drawn here from t
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -125,15 +124,17 @@ def max_abs_diff(ours: torch.Tensor, reference: torch.Tensor) -> float:
 # ------------------------------------------------------------------------------ threads
 
 
-@contextlib.contextmanager
-def torch_threads(n: int):
-    """Run a block with ``n`` intra-op threads, then restore the previous count."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(n)
+from sg_stereo.threads import torch_threads  # noqa: E402,F401  (re-exported: ``from helpers import torch_threads``)
+
+
+def run_main(main, argv) -> int:
+    """A command's ``main(argv)`` in this process: its exit status (``SystemExit`` from argparse counts as
+    one). Capture its output with ``capsys``; an escaping exception fails the test as a traceback would."""
     try:
-        yield
-    finally:
-        torch.set_num_threads(before)
+        code = main(list(argv))
+    except SystemExit as exit_:
+        code = exit_.code
+    return 0 if code is None else code if isinstance(code, int) else 2
 
 
 def assert_metrics_close(ours, theirs, rel: float = 1e-6, where: str = "metrics") -> None:

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from helpers import run_main
 from sg_stereo.cli import COMMANDS, command_main, environment, format_environment
 from sg_stereo.cli import main as cli_main
 
@@ -72,12 +73,9 @@ def test_every_command_has_a_bad_argument_case():
 
 
 def test_top_level_help_lists_every_command(capsys):
-    try:
-        code = cli_main(["--help"])
-    except SystemExit as exit_:
-        code = exit_.code
+    code = run_main(cli_main, ["--help"])
     stdout = capsys.readouterr().out
-    assert code in (0, None)
+    assert code == 0
     for name, (_, description) in COMMANDS.items():
         assert any(line.split()[:1] == [name] and description in line for line in stdout.splitlines()), name
     assert_one_error_line(run("no-such-command"), "unknown command 'no-such-command'")  # the real command
@@ -86,12 +84,9 @@ def test_top_level_help_lists_every_command(capsys):
 @pytest.mark.parametrize("command", list(COMMANDS))
 def test_command_help_and_bad_argument(command, tmp_path, capsys):
     # --help in this process (the dispatcher's own code path), the bad argument as a real process
-    try:
-        code = cli_main([command, "--help"])
-    except SystemExit as exit_:
-        code = exit_.code
+    code = run_main(cli_main, [command, "--help"])
     captured = capsys.readouterr()
-    assert code in (0, None), captured.err
+    assert code == 0, captured.err
     assert "usage:" in captured.out and "Traceback" not in captured.err
     args, fragment = BAD_ARGUMENTS[command]
     if command in SUBPROCESS_CASES:  # the installed command as a real process: exit status, no traceback
@@ -99,10 +94,7 @@ def test_command_help_and_bad_argument(command, tmp_path, capsys):
         return
     with pytest.MonkeyPatch.context() as patch:  # the same dispatcher in this process
         patch.chdir(tmp_path)
-        try:
-            code = cli_main([command, *args])
-        except SystemExit as exit_:
-            code = exit_.code
+        code = run_main(cli_main, [command, *args])
     captured = capsys.readouterr()
     assert code == 2, (code, captured.err)
     assert "Traceback" not in captured.err

@@ -269,9 +269,11 @@ def test_evaluate_script_missing_folder_is_one_error_line(missing, tmp_path, cap
                               capture_output=True, text=True, timeout=300)
         code, stderr = proc.returncode, proc.stderr
     else:  # its main(argv) in this process
+        from helpers import run_main
         from sg_stereo.evaluation import main
 
-        code, stderr = main(argv), capsys.readouterr().err
+        code = run_main(main, argv)
+        stderr = capsys.readouterr().err
     assert code == 2, stderr
     lines = [line for line in stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error:"), stderr

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import run_main
 from sg_stereo import SGConfig, SGStereoModel
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,10 +41,7 @@ def run_predict(*args: str | Path) -> subprocess.CompletedProcess:
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exit_:  # argparse's --help and exit paths
-            code = exit_.code if isinstance(exit_.code, int) else (0 if exit_.code is None else 2)
+        code = run_main(main, argv)
     return subprocess.CompletedProcess([str(SCRIPT), *argv], code, out.getvalue(), err.getvalue())
 
 

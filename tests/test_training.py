@@ -22,7 +22,7 @@ from safetensors.torch import load_file
 
 from sg_stereo import SGStereoModel
 from sg_stereo.data import generate_synthetic_sceneflow
-from helpers import assert_metrics_close
+from helpers import assert_metrics_close, run_main
 from sg_stereo.training import (
     MAIN_JOB_STEPS,
     CorruptCheckpointError,
@@ -582,10 +582,7 @@ def test_train_script_errors(case, tmp_path, capsys):
                               capture_output=True, text=True, timeout=300)
         code, stderr = proc.returncode, proc.stderr
     else:
-        try:
-            code = train_main(argv)
-        except SystemExit as exit_:
-            code = exit_.code
+        code = run_main(train_main, argv)
         stderr = capsys.readouterr().err
     assert code == 2, stderr
     lines = [line for line in stderr.splitlines() if line.strip()]

@@ -119,7 +119,7 @@ class TrainingConfig:
         "store the convolutions channels-last during training: same results up to float rounding; "
         "benchmarks/training_speed.py measures 0.84x the step time for MSNet2D at 64x128, batch 4, but 1.07x for "
         "GwcNet-g at 256x512, so it is off by default"))
-    threads: Optional[int] = field(default=None, metadata=_help("torch.set_num_threads for this process"))
+    threads: Optional[int] = field(default=None, metadata=_help("torch intra-op threads for this run (the previous count is restored when it ends)"))
     detect_anomaly: bool = field(default=False, metadata=_help(
         "torch.autograd.set_detect_anomaly and a finite-loss check on every step (slow: one host sync per step)"))
 

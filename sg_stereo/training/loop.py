@@ -9,8 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from ..threads import torch_threads
 from .arguments import TrainingConfig
 from .checkpoints import push_model_to_hub
 from .models import parameter_digest
@@ -28,11 +27,8 @@ def train(cfg: TrainingConfig) -> dict[str, Any]:
     Accelerate keeps process-wide state: later calls in the same Python process must use the same
     ``mixed_precision`` and ``cpu`` settings. The torch thread count ``cfg.threads`` sets is restored on return.
     """
-    threads_before = torch.get_num_threads()  # ``cfg.threads`` holds for this run only
-    try:
+    with torch_threads(cfg.threads):  # ``cfg.threads`` holds for this run only
         return _train(cfg)
-    finally:
-        torch.set_num_threads(threads_before)
 
 
 def _train(cfg: TrainingConfig) -> dict[str, Any]:

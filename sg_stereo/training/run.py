@@ -163,8 +163,6 @@ def start_run(cfg: TrainingConfig) -> Run:
 
     cfg.validate()
     t_start = time.perf_counter()
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
     torch.autograd.set_detect_anomaly(cfg.detect_anomaly)
     accelerator = _accelerator(cfg)
     setup_logging(accelerator.is_main_process)
