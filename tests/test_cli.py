@@ -78,7 +78,9 @@ def test_top_level_help_lists_every_command(capsys):
     assert code == 0
     for name, (_, description) in COMMANDS.items():
         assert any(line.split()[:1] == [name] and description in line for line in stdout.splitlines()), name
-    assert_one_error_line(run("no-such-command"), "unknown command 'no-such-command'")  # the real command
+    assert run_main(cli_main, ["no-such-command"]) == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(errors) == 1 and errors[0].startswith("error: unknown command 'no-such-command'"), errors
 
 
 @pytest.mark.parametrize("command", list(COMMANDS))
@@ -112,10 +114,12 @@ def test_scripts_are_thin_wrappers_of_the_same_function(command):
     assert namespace["main"] is command_main(command)
 
 
-def test_script_and_command_report_the_same_error(tmp_path):
+def test_script_and_command_report_the_same_error(tmp_path, capsys):
+    """The script as a real process, the sub-command through the dispatcher in this process."""
     args = [str(tmp_path / "out"), "--num", "2", "--test-fraction", "2"]
-    a, b = run("make-synthetic", *args), run(*args, script=REPO / "scripts" / "make_synthetic.py")
-    assert assert_one_error_line(a, "--test-fraction") == assert_one_error_line(b, "--test-fraction")
+    script_line = assert_one_error_line(run(*args, script=REPO / "scripts" / "make_synthetic.py"), "--test-fraction")
+    assert run_main(cli_main, ["make-synthetic", *args]) == 2
+    assert [line for line in capsys.readouterr().err.splitlines() if line.strip()] == [script_line]
 
 
 def test_make_synthetic_in_process(tmp_path, capsys):

@@ -105,7 +105,11 @@ def test_the_environment_variable_overrides_the_default(monkeypatch, tmp_path):
         pretrained.default_model_path()
 
 
-def test_the_command_line_without_model(tmp_path, held_out_pair):
+def test_the_command_line_without_model(tmp_path, held_out_pair, monkeypatch, capsys):
+    """``sg-stereo predict L R`` as a real process finds the shipped model; with the model missing (the
+    variable pointing nowhere), the same dispatcher in this process says how to get it in one line."""
+    from helpers import run_main
+    from sg_stereo.cli import main as cli_main
     from sg_stereo.data.formats import write_image
 
     write_image(tmp_path / "l.png", held_out_pair.left)
@@ -116,10 +120,9 @@ def test_the_command_line_without_model(tmp_path, held_out_pair):
                           capture_output=True, text=True, env=env_free, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "out" / "l_disp.pfm").is_file()
-    missing = subprocess.run([sys.executable, "-m", "sg_stereo.cli", "predict", str(tmp_path / "l.png"),
-                              str(tmp_path / "r.png"), "-o", str(tmp_path / "out2")],
-                             capture_output=True, text=True, cwd=tmp_path,
-                             env={**env_free, pretrained.DEFAULT_MODEL_ENV: str(tmp_path / "absent")})
-    assert missing.returncode == 2
-    lines = [line for line in missing.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error:") and "SG_STEREO_DEFAULT_MODEL" in lines[0], missing.stderr
+    monkeypatch.setenv(pretrained.DEFAULT_MODEL_ENV, str(tmp_path / "absent"))
+    assert run_main(cli_main, ["predict", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / "out2")]) == 2
+    stderr = capsys.readouterr().err
+    lines = [line for line in stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and "SG_STEREO_DEFAULT_MODEL" in lines[0], stderr
+    assert not (tmp_path / "out2").exists() or not any((tmp_path / "out2").iterdir())

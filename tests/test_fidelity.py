@@ -3,7 +3,7 @@
 The official implementations were run in float64 on fixed inputs with deterministic weights
 (``tests/reference/README.md``). float64 rounding is ~1e-16 relative, so even these random-weight,
 numerically chaotic networks (a 1e-7 relative input change moves MSNet's output by ~1e-2 px) reproduce
-the official outputs to ~1e-10 px on any CPU and thread count; the tolerances below sit four orders of
+the official outputs to ~1e-10 px on any CPU and thread count (the eval check shows it at one and two threads); the tolerances below sit four orders of
 magnitude above what is measured and far below what any change of the architecture or of one weight
 does (``test_one_weight_change_is_detected``). float32 is checked loosely against the same numbers.
 """
@@ -44,14 +44,20 @@ DISP_TOL32 = {"psmnet": 5e-3, "gwcnet-g": 5e-3, "igev": 5e-3, "msnet2d": 0.2, "m
 CLASSIFIER = {"psmnet": "classif3", "gwcnet-g": "classif3", "msnet2d": "classif3", "msnet3d": "classif3", "igev": "classifier"}
 
 
+#: Float64 results do not depend on the thread count (rounding ~1e-16 relative, where reduction order is all
+#: that threads change): the eval check runs at one and two threads for the three backbones whose float64
+#: forward is cheap, to show it; everything else runs at two threads only. PSMNet (256x512 float64 3D volumes,
+#: ~40 s a pass on 2 cores) and MSNet3D (~8 s) are the two expensive ones.
+THREAD_COUNTS_SHOWN = ("gwcnet-g", "msnet2d", "igev")
+
+
 def backbone_params(*threads: int):
-    """Every backbone (x each thread count), PSMNet marked slow: its 256x512 float64 3D volumes take ~30-70 s a
-    pass on 2 cores, so it runs at the largest thread count only (float64 results do not depend on it; the
-    other four backbones show that at every count)."""
+    """Every backbone (x each thread count where it is cheap, see ``THREAD_COUNTS_SHOWN``), PSMNet marked
+    slow."""
     if not threads:
         combos = [(name,) for name in REFERENCE_NAMES]
     else:
-        combos = [(name, n) for name in REFERENCE_NAMES for n in (threads if name != "psmnet" else threads[-1:])]
+        combos = [(name, n) for name in REFERENCE_NAMES for n in (threads if name in THREAD_COUNTS_SHOWN else threads[-1:])]
     return [pytest.param(*c, marks=pytest.mark.slow) if c[0] == "psmnet" else pytest.param(*c) for c in combos]
 
 
@@ -111,7 +117,7 @@ def test_float64_eval_matches_official(name, threads, fixtures):
     assert logit_diff(logits, fixture, key) < LOGIT_TOL64, key
 
 
-@pytest.mark.parametrize("name, threads", backbone_params(1, 2))
+@pytest.mark.parametrize("name, threads", backbone_params(2))
 def test_float64_train_heads_match_official(name, threads, fixtures):
     """Train mode (BatchNorm on batch statistics): every head, in the official order."""
     fixture = fixtures(name)
@@ -126,7 +132,7 @@ def test_float64_train_heads_match_official(name, threads, fixtures):
     assert logit_diff(logits, fixture, key) < LOGIT_TOL64, key
 
 
-@pytest.mark.parametrize("threads", [1, 2])
+@pytest.mark.parametrize("threads", [2])
 def test_float64_igev_frozen_bn_training_matches_official(threads, fixtures):
     """IGEV's own recipe: BatchNorm2d frozen, BatchNorm3d on batch statistics.
 

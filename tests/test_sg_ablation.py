@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -35,10 +36,18 @@ def test_plan_is_an_equal_budget():
         bench.plan(["gwcnet-g"], [1], [1], ["nope"], None, "sg+head-init", budget)
 
 
-def test_quick_run_writes_table_results_and_curves(tmp_path):
+@pytest.fixture(scope="module")
+def quick_ablation(tmp_path_factory):
+    """One ``--quick`` ablation (baseline, sg and the sigma-1.0 ablation of sg+head-init, two one-thread runs at
+    a time), trained once for the module; tests that write into it work on a copy."""
+    out = tmp_path_factory.mktemp("ablation") / "ablation"
+    assert load_benchmark().main(["--out", str(out), "--quick", "--jobs", "2"]) == 0
+    return out
+
+
+def test_quick_run_writes_table_results_and_curves(quick_ablation):
     bench = load_benchmark()
-    out = tmp_path / "ablation"
-    assert bench.main(["--out", str(out), "--quick", "--jobs", "2"]) == 0  # two one-thread runs at a time
+    out = quick_ablation
     results = json.loads((out / "results.json").read_text())
     rows = results["table"]
     assert set(rows) == {"gwcnet-g | baseline", "gwcnet-g | sg", "gwcnet-g | sg+head-init, sigma 1.0"}
@@ -63,13 +72,16 @@ def test_quick_run_writes_table_results_and_curves(tmp_path):
     assert (out / "runs" / "gwcnet-g" / "sg" / "seed1" / "eval_results.json").stat().st_mtime == mtime
 
 
-def test_gradient_diagnostics_on_the_quick_ablation(tmp_path, capsys):
+def test_gradient_diagnostics_on_the_quick_ablation(quick_ablation, tmp_path, capsys):
     """benchmarks/sg_gradients.py --quick: the initial distributions and per-head gradients of the ablation's
     runs (same flags, same seed), and the final models' with --final."""
     bench = load_benchmark()
     out = tmp_path / "ablation"
+    shutil.copytree(quick_ablation, out)
+    # the baseline and sg runs of the shared quick ablation have the same flags: kept, nothing retrained
     assert bench.main(["--out", str(out), "--quick", "--variants", "baseline", "sg", "--ablations", "--no-diagnostics",
                        "--jobs", "2"]) == 0
+    assert "done before, kept" in capsys.readouterr().out
     # --summary-only trains nothing: a variant without finished runs is left out of the table
     assert bench.main(["--out", str(out), "--quick", "--variants", "baseline", "sg", "sg+head-init", "--ablations",
                        "--no-diagnostics", "--summary-only"]) == 0
