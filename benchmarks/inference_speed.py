@@ -37,6 +37,10 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # a checkout that was not pip-installed
+
+from sg_stereo.cpu import cpu_has_native_bf16  # noqa: E402
+
 BACKBONES = ("msnet2d", "gwcnet-g", "psmnet", "igev", "msnet3d")
 VARIANTS = ("eager", "optimized", "sg-eager", "sg-optimized")
 
@@ -154,14 +158,6 @@ def measure(backbone: str, size: tuple[int, int], variant: str, args: argparse.N
     return result
 
 
-def native_bf16() -> bool:
-    try:
-        flags = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="one small size, one repeat")
@@ -180,7 +176,6 @@ def main(argv=None) -> int:
     p.add_argument("--size", type=parse_size, help=argparse.SUPPRESS)
     p.add_argument("--save", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
-    sys.path.insert(0, str(REPO))
     if args.worker:
         worker(args)
         return 0
@@ -190,7 +185,7 @@ def main(argv=None) -> int:
     sizes = args.sizes or ([(128, 256)] if args.quick else [(256, 512), (384, 1248)])
     if args.quick:
         args.repeats = 1
-    variants = list(VARIANTS) + (["optimized-bf16"] if native_bf16() and not args.no_bf16 else [])
+    variants = list(VARIANTS) + (["optimized-bf16"] if cpu_has_native_bf16() and not args.no_bf16 else [])
     try:
         import onnxruntime  # noqa: F401
 
@@ -200,7 +195,7 @@ def main(argv=None) -> int:
     if args.variants:
         variants = ["eager"] + [v for v in variants if v in args.variants and v != "eager"]
     print(f"# inference speed: batch 1, {args.threads} threads, median of {args.repeats} after a warm-up, "
-          f"IGEV {args.iters} iterations; native bf16: {native_bf16()}")
+          f"IGEV {args.iters} iterations; native bf16: {cpu_has_native_bf16()}")
     print("| backbone | size | variant | time (s) | x eager | peak RSS (GB) | max abs d-disp to eager (px) |")
     print("|---|---|---|---|---|---|---|")
     summary = []

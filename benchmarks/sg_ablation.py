@@ -206,7 +206,7 @@ def diagnose(run: Run, root: Path, steps: int) -> Optional[dict]:
         return None
     from sg_stereo.evaluation import evaluate
     from sg_stereo.threads import torch_threads
-    from sg_stereo.training.arguments import config_from_args
+    from sg_stereo.commands.train import config_from_args
     from sg_stereo.training.held_out import held_out_set, held_out_split
 
     cfg = config_from_args(command(run, root)[2:])
@@ -410,7 +410,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             todo.append((label, run))
     if args.jobs > 1 and todo:
         # the runs share one synthetic set: generate it here once, before runs race to write it
-        from sg_stereo.training.arguments import config_from_args
+        from sg_stereo.commands.train import config_from_args
         from sg_stereo.training.data import ensure_synthetic
 
         ensure_synthetic(config_from_args(command(todo[0][1], root)[2:]))

@@ -39,7 +39,8 @@ import sg_ablation  # noqa: E402
 from sg_stereo.data import collate  # noqa: E402
 from sg_stereo.modeling_sg import SGStereoModel  # noqa: E402
 from sg_stereo.threads import torch_threads  # noqa: E402
-from sg_stereo.training.arguments import config_from_args  # noqa: E402
+from sg_stereo.commands.train import config_from_args  # noqa: E402
+from sg_stereo.training.loop import step_loss_settings  # noqa: E402
 from sg_stereo.training.data import synthetic_root, training_set  # noqa: E402
 from sg_stereo.training.models import build_model, logit_layers  # noqa: E402
 
@@ -54,12 +55,13 @@ def first_batch(cfg, normalization: str, batch_size: int) -> dict:
     return collate([dataset[k] for k in range(batch_size)])
 
 
-def diagnose(model: SGStereoModel, batch: dict) -> dict:
-    """One train-mode forward and backward pass of ``model`` on ``batch``; the measures of the module docstring."""
+def diagnose(model: SGStereoModel, batch: dict, loss_settings: dict | None = None) -> dict:
+    """One train-mode forward and backward pass of ``model`` on ``batch`` (with a training step's own loss
+    settings, e.g. a warm-up loss); the measures of the module docstring."""
     model.train()
     model.zero_grad(set_to_none=True)
     gt, valid = batch["disparity"], batch.get("valid")
-    out = model(batch["left"], batch["right"], disparity=gt, valid=valid)
+    out = model(batch["left"], batch["right"], disparity=gt, valid=valid, loss_settings=loss_settings)
     out.loss.backward()
     with torch.no_grad():
         cfg = model.config
@@ -155,7 +157,9 @@ def _diagnose_runs(args, budget) -> int:
         set_seed(cfg.seed)  # what scripts/train.py does before it builds the model: the run's initial weights
         model = build_model(cfg)
         batch = first_batch(cfg, model.config.normalization, cfg.batch_size)
-        rows.append({"backbone": run.backbone, "variant": run.variant, "weights": "initial", **diagnose(model, batch)})
+        # the first training step's loss (a warm-up loss, the schedule's first sigma)
+        rows.append({"backbone": run.backbone, "variant": run.variant, "weights": "initial",
+                     **diagnose(model, batch, step_loss_settings(cfg, 0))})
         final = run.out_dir(root)
         if args.final:
             if sg_ablation.finished(run, root, budget.steps) is None:

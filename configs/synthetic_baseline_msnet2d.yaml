@@ -1,4 +1,4 @@
-# The main job's baseline: official smooth-L1 loss, d_ext 0, trilinear:
+# The baseline of the package defaults (configs/synthetic_sg_msnet2d.yaml): official smooth-L1 loss, d_ext 0, trilinear:
 # MSNet2D on a generated synthetic SceneFlow-format set (cached in .cache/synthetic), a few minutes on
 # 2 CPU cores, evaluated on held-out synthetic pairs before and after training.
 

@@ -1,5 +1,5 @@
-# The main job (the same as `python scripts/train.py` with no arguments):
-# MSNet2D on a generated synthetic SceneFlow-format set (cached in .cache/synthetic), a few minutes on
+# The package defaults (the same as `python scripts/train.py` with no arguments; the main job, `make train`,
+# is configs/synthetic_sg_gwcnet-g.yaml): MSNet2D on a generated synthetic SceneFlow-format set (cached in .cache/synthetic), a few minutes on
 # 2 CPU cores, evaluated on held-out synthetic pairs before and after training.
 
 

@@ -3,7 +3,7 @@
 
     python scripts/convert_official.py CKPT OUT_DIR --backbone NAME [--d-ext 0 --interpolation trilinear ...]
 
-The logic lives in :func:`sg_stereo.convert.main`.
+The logic lives in :func:`sg_stereo.commands.convert.main`.
 """
 
 import sys
@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
-from sg_stereo.convert import main  # noqa: E402
+from sg_stereo.commands.convert import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

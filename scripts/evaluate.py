@@ -3,7 +3,7 @@
 
     python scripts/evaluate.py --model outputs/msnet2d-sg --dataset kitti2015 --data-root data/kitti2015 --split val
 
-The logic lives in :func:`sg_stereo.evaluation.main`.
+The logic lives in :func:`sg_stereo.commands.evaluate.main`.
 """
 
 import sys
@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
-from sg_stereo.evaluation import main  # noqa: E402
+from sg_stereo.commands.evaluate import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,7 +3,7 @@
 
     python scripts/make_synthetic.py data/synthetic --num 200 --height 256 --width 512 --max-disp 192
 
-The logic lives in :func:`sg_stereo.data.synthetic.main`.
+The logic lives in :func:`sg_stereo.commands.make_synthetic.main`.
 """
 
 import sys
@@ -11,7 +11,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
 
-from sg_stereo.data.synthetic import main  # noqa: E402
+from sg_stereo.commands.make_synthetic import main  # noqa: E402
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -9,20 +9,18 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-from transformers import PretrainedConfig
+from transformers import AutoConfig, PretrainedConfig
+
+from .backbone_specs import BackboneSpec, get_spec
 
 LOSS_NAMES = ("sg", "smooth_l1", "l1", "ce", "laplacian_ce")
 INTERPOLATION_MODES = ("bilinear", "trilinear")
 SG_TARGET_MODES = ("sampled", "unbiased")
 
 
-def _backbone_class(name: Any):
-    """The registered model class of backbone ``name`` (its facts: head weights, multiples, ...)."""
-    from .backbones import backbone_names, get_backbone_class
-
-    if not isinstance(name, str) or name not in backbone_names():
-        raise ValueError(f"SGConfig.backbone must be one of {list(backbone_names())}, got {name!r}")
-    return get_backbone_class(name)
+def _spec(name: Any) -> BackboneSpec:
+    """The facts of backbone ``name`` (head weights, multiples, ...), read without importing any network."""
+    return get_spec(name)
 
 
 def _choice(field: str, value: Any, allowed: Sequence[str]) -> str:
@@ -50,7 +48,7 @@ class SGConfig(PretrainedConfig):
 
     Args:
         backbone (`str`, defaults to `"msnet2d"`):
-            The stereo network: a registered backbone name (`sg_stereo.backbones.backbone_names()`:
+            The stereo network: a backbone with a spec (`sg_stereo.backbone_specs.BACKBONE_SPECS`:
             `"psmnet"`, `"gwcnet-g"`, `"msnet2d"`, `"msnet3d"`, `"igev"`).
         max_disp (`int`, defaults to 192):
             The official disparity range `[0, max_disp)` in pixels. A positive multiple of 16.
@@ -150,7 +148,7 @@ class SGConfig(PretrainedConfig):
         Called by ``__init__``, after ``from_pretrained`` overrides, and by :class:`SGStereoModel` before
         it builds a network, so attributes changed by hand are checked too.
         """
-        facts = _backbone_class(self.backbone)
+        facts = _spec(self.backbone)
         self.max_disp = _integer("max_disp", self.max_disp)
         if self.max_disp <= 0 or self.max_disp % 16:
             raise ValueError(f"SGConfig.max_disp must be a positive multiple of 16, got {self.max_disp!r}")
@@ -222,19 +220,22 @@ class SGConfig(PretrainedConfig):
     @property
     def input_multiple(self) -> int:
         """Input height and width must be multiples of this (the backbone's own fact)."""
-        return _backbone_class(self.backbone).input_multiple
+        return _spec(self.backbone).input_multiple
 
     @property
     def min_input_size(self) -> int:
         """Input height and width must be at least this (PSMNet's widest pooling branch: 256)."""
-        return _backbone_class(self.backbone).min_input_size
+        return _spec(self.backbone).min_input_size
 
     @property
     def normalization(self) -> str:
         """`"imagenet"` (mean/std on [0, 1]) or `"0-255"` (raw pixel values, IGEV)."""
-        return _backbone_class(self.backbone).normalization
+        return _spec(self.backbone).normalization
 
     @property
     def is_official(self) -> bool:
         """Whether this configuration is the official network (no range extension, trilinear)."""
         return self.d_ext == 0 and self.interpolation == "trilinear"
+
+
+AutoConfig.register("sg-stereo", SGConfig, exist_ok=True)

@@ -9,7 +9,7 @@ early code, with ``model.`` prefixes. Files are read with ``torch.load(weights_o
 from __future__ import annotations
 
 import os
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import torch
 
@@ -121,62 +121,3 @@ def from_official(backbone: str, state_dict: Mapping[str, Any] | str | os.PathLi
         raise ValueError(f"official {backbone} checkpoint does not match the network: " + "; ".join(problems))
     model.backbone.load_state_dict({k: official[k] for k in own}, strict=True)
     return model
-
-
-# ============================================================================================
-# Command line: sg-stereo convert / scripts/convert_official.py
-# ============================================================================================
-CLI_DOC = """Convert an official checkpoint (PSMNet .tar, GwcNet/MSNet .ckpt, IGEV .pth) into a save_pretrained directory.
-
-    sg-stereo convert CKPT OUT_DIR --backbone NAME [--d-ext 0 --interpolation trilinear ...]
-
-The file is read with ``torch.load(weights_only=True)``; ``module.`` / ``model.`` prefixes and
-``state_dict`` / ``model`` wrappers are handled. The output holds ``model.safetensors``, ``config.json``
-and a model card (``README.md``).
-"""
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``sg-stereo convert`` / ``scripts/convert_official.py``: 0 on success, 2 (one ``error:`` line) on a bad
-    argument or a checkpoint that cannot be read or does not fit the network."""
-    import argparse
-    from pathlib import Path
-
-    from .backbones import backbone_names
-    from .cli import ArgumentParser, _prog, fail
-    from .model_card import render_model_card
-    from .modeling_sg import count_parameters
-
-    summary, epilog = CLI_DOC.split("\n\n", 1)
-    parser = ArgumentParser(prog=_prog("convert"), description=summary, epilog=epilog,
-                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("checkpoint", help="official checkpoint file")
-    parser.add_argument("output_dir", help="directory to write (save_pretrained layout)")
-    parser.add_argument("--backbone", required=True, choices=backbone_names())
-    parser.add_argument("--max-disp", type=int, default=192)
-    parser.add_argument("--d-ext", type=int, default=0, help="range extension (0 = the official network)")
-    parser.add_argument("--interpolation", default="trilinear", choices=("bilinear", "trilinear"))
-    parser.add_argument("--loss", default="smooth_l1")
-    parser.add_argument("--valid-iters", type=int, default=32, help="IGEV GRU iterations at inference")
-    args = parser.parse_args(argv)
-    out = Path(args.output_dir)
-    if out.exists() and not out.is_dir():
-        parser.error(f"OUT_DIR {out} exists and is not a folder")
-
-    extra = {"valid_iters": args.valid_iters} if args.backbone == "igev" else {}
-    try:
-        model = from_official(args.backbone, args.checkpoint, max_disp=args.max_disp, d_ext=args.d_ext,
-                              interpolation=args.interpolation, loss=args.loss, **extra)
-    except (OSError, ValueError) as error:  # a missing or unreadable file, a checkpoint of another network
-        return fail(error)
-    model.save_pretrained(out)
-    render_model_card(
-        model.config,
-        model_name=out.name,
-        num_parameters=count_parameters(model),
-        inference_parameters=count_parameters(model, inference_only=True),
-        summary=f"The official {args.backbone} network, converted from `{Path(args.checkpoint).name}` with "
-        "`sg-stereo convert` (weights unchanged; no metrics measured here).",
-    ).save(out / "README.md")
-    print(f"wrote {out} ({args.backbone}, {count_parameters(model):,} parameters)")
-    return 0

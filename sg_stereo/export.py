@@ -34,7 +34,7 @@ width (ONNX Runtime failed on another size).
 The sg_stereo config (JSON) and the input contract are stored in the ONNX metadata (keys
 ``sg_stereo.*``), so ``StereoPredictor("model.onnx", backend="onnxruntime")`` prepares images the same way.
 
-Command line::
+Command line (``sg_stereo/commands/export.py``)::
 
     sg-stereo export MODEL_DIR OUT.onnx --height 384 --width 1248 [--dynamic]
 
@@ -43,10 +43,8 @@ checks the file against ONNX Runtime on the CPU and prints the max |ORT - PyTorc
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import sys
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,7 +61,6 @@ __all__ = [
     "ExportError",
     "OnnxStereoGraph",
     "check_onnx",
-    "main",
     "metadata_for",
     "min_dynamic_width",
     "to_onnx",
@@ -75,8 +72,6 @@ OUTPUT_NAMES = ("disparity", "uncertainty")
 #: ONNX metadata keys written by :func:`to_onnx` (read by :mod:`sg_stereo.inference.onnx_backend`).
 META_PREFIX = "sg_stereo."
 FORMAT_VERSION = "1"
-EXIT_CHECK_FAILED = 1
-EXIT_USAGE = 2
 
 
 class ExportError(RuntimeError):
@@ -301,105 +296,3 @@ def to_onnx(
     finally:
         model.to(device=device, dtype=dtype)
         model.train(was_training)
-
-
-# ============================================================================================
-# Command line
-# ============================================================================================
-class UsageError(Exception):
-    """An argument error of :func:`main`: one ``error:`` line, exit status 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):
-        raise UsageError(f"{message} (see --help)")
-
-
-def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = _Parser(prog="sg-stereo export", description="Export a save_pretrained model directory to ONNX and check it "
-                "against ONNX Runtime on the CPU (max |ORT - PyTorch| in px is printed).",
-                epilog="Exit status: 0 exported and within --tolerance; 1 the export failed or its check failed "
-                       "or exceeded --tolerance; 2 an argument error. Every failure is one error: line.")
-    p.add_argument("model", help="a save_pretrained directory (or Hub id) of an SGStereoModel")
-    p.add_argument("output", help="the .onnx file to write")
-    p.add_argument("--height", type=int, required=True, help="(padded) input height, a multiple of the input multiple")
-    p.add_argument("--width", type=int, required=True, help="(padded) input width, a multiple of the input multiple")
-    p.add_argument("--dynamic", action="store_true", help="dynamic height and width (the batch is always dynamic)")
-    p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET}, at least 16)")
-    p.add_argument("--no-check", action="store_true", help="skip the ONNX Runtime check")
-    p.add_argument("--tolerance", type=float, default=1e-3, help="largest accepted max |ORT - PyTorch| in px (default 1e-3)")
-    args = p.parse_args(argv)
-    if args.opset < 16:
-        p.error(f"--opset must be at least 16 (grid_sample), got {args.opset}")
-    if not (math.isfinite(args.tolerance) and args.tolerance > 0):
-        p.error(f"--tolerance must be a positive number, got {args.tolerance:g}")
-    return args
-
-
-def _run(argv: Sequence[str] | None) -> int:
-    args = _parse_args(argv)
-    for module in ("onnx",) + (() if args.no_check else ("onnxruntime",)):
-        try:
-            __import__(module)
-        except ImportError:
-            raise UsageError(f"export needs the {module} package: pip install 'sg-stereo[onnx]'") from None
-    model_path = Path(args.model)
-    if model_path.is_dir() and not (model_path / "config.json").is_file():
-        raise UsageError(f"{args.model}: not a save_pretrained directory (it has no config.json)")
-    if not model_path.is_dir() and (model_path.exists() or model_path.parent.is_dir() and "/" not in args.model):
-        raise UsageError(f"{args.model}: not a save_pretrained directory")
-    out = Path(args.output)
-    if out.is_dir():
-        raise UsageError(f"{args.output}: is a folder, expected a .onnx file name")
-    from types import SimpleNamespace
-
-    from .configuration_sg import SGConfig
-    from .modeling_sg import SGStereoModel
-
-    def load(what: str, loader):
-        try:
-            return loader(args.model)
-        except Exception as exc:  # noqa: BLE001  (one line for a broken or missing model)
-            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise UsageError(f"{args.model}: cannot load the {what}: {reason}") from None
-
-    facts = SimpleNamespace(config=load("config", SGConfig.from_pretrained))  # sizes are checked before the weights load
-    try:
-        _check_size(facts, args.height, args.width)
-        if args.dynamic and args.width < min_dynamic_width(facts):
-            raise ValueError(f"a dynamic {facts.config.backbone} export needs --width >= {min_dynamic_width(facts)}, "
-                             f"got {args.width}")
-    except ValueError as exc:
-        raise UsageError(f"--height/--width: {exc}") from None
-    model = load("model", SGStereoModel.from_pretrained)
-    try:
-        check = to_onnx(model, out, args.height, args.width, dynamic=args.dynamic, opset=args.opset,
-                        check=not args.no_check)
-    except ExportError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return EXIT_CHECK_FAILED
-    kind = "dynamic H x W" if args.dynamic else f"fixed {args.height}x{args.width}"
-    print(f"wrote {out} ({model.config.backbone}, {kind}, dynamic batch, opset {args.opset})")
-    if check is None:
-        return 0
-    print("ONNX Runtime (CPU) check:")
-    for line in check.lines():
-        print(line)
-    worst = max(check.max_disparity_diff, check.max_uncertainty_diff)
-    if not worst <= args.tolerance:
-        print(f"error: max |ORT - PyTorch| {worst:.3g} px exceeds --tolerance {args.tolerance:g}", file=sys.stderr)
-        return EXIT_CHECK_FAILED
-    return 0
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``sg-stereo export MODEL_DIR OUT.onnx --height H --width W [--dynamic]``; returns the exit status."""
-    try:
-        return _run(argv)
-    except UsageError as exc:
-        print("error: " + " ".join(str(exc).split()), file=sys.stderr)
-        return EXIT_USAGE
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -12,14 +12,15 @@ metrics as a ``model-index`` (``ModelCardData.eval_results``), so the Hub shows 
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 from typing import Any, Mapping, Optional
 
 from huggingface_hub import EvalResult, ModelCard, ModelCardData
 
-from .backbones import get_backbone_class
+from .backbone_specs import get_spec
 from .configuration_sg import SGConfig
+from .data.registry import get_dataset_spec
+from .pretrained import looks_like_hub_id
 
 #: The card template: ``model_cards/sg_stereo_template.md`` in the repository, installed as the package
 #: data ``sg_stereo.model_cards`` (see ``pyproject.toml``), so a wheel writes the same card as a checkout.
@@ -39,22 +40,19 @@ def template_text() -> str:
         ) from exc
 
 
-#: The package's one table of datasets: dataset key -> (model-index dataset type, pretty name). The
-#: evaluation (:data:`sg_stereo.evaluation.EVAL_DATASETS`) and training (``TrainingConfig.dataset``)
-#: names are its keys.
-DATASETS = {
-    "synthetic": ("synthetic-sceneflow", "synthetic SceneFlow-format scenes (sg_stereo.data.synthetic)"),
-    "sceneflow": ("sceneflow", "SceneFlow (FlyingThings3D, Monkaa, Driving)"),
-    "kitti2012": ("kitti-2012", "KITTI 2012 stereo"),
-    "kitti2015": ("kitti-2015", "KITTI 2015 stereo"),
-    "kitti-mix": ("kitti-2012-2015", "KITTI 2012 + 2015 stereo"),
-    "middlebury": ("middlebury-2014", "Middlebury 2014 stereo (MiddEval3)"),
-    "folder": ("custom-folder", "your own left/right/disparity folders (sg_stereo.data.load_folder)"),
-}
-
 #: metric key -> (model-index metric type, label)
 METRICS = {"epe": ("epe", "EPE (px)"), "d1": ("d1", "D1 (%)"),
            **{f"bad{k}": (f"bad-{k}", f"bad-{k} (%)") for k in (1, 2, 3)}}
+
+
+def _card_dataset(dataset: Optional[str]) -> tuple[str, str]:
+    """The model-index dataset type and name of ``dataset`` (its :class:`~sg_stereo.data.registry.DatasetSpec`)."""
+    try:
+        spec = get_dataset_spec(dataset) if dataset else None
+    except ValueError:  # a dataset of the caller's own
+        spec = None
+    return (spec.card_type, spec.title) if spec else (dataset or "unknown", dataset or "unknown data")
+
 
 def _metrics_table(metrics: Mapping[str, float], initial: Optional[Mapping[str, float]]) -> str:
     head = "| metric | this model |" + (" before training |" if initial else "")
@@ -68,10 +66,6 @@ def _metrics_table(metrics: Mapping[str, float], initial: Optional[Mapping[str, 
             row += f" {initial[key]:.3f} |" if key in initial else " – |"
         rows.append(row)
     return "\n".join(rows)
-
-
-def _looks_like_hub_id(text: Optional[str]) -> bool:
-    return bool(text) and not Path(text).exists() and re.fullmatch(r"[\w.-]+/[\w.-]+", text) is not None
 
 
 def render_model_card(
@@ -111,7 +105,7 @@ def render_model_card(
     if not isinstance(config, SGConfig):
         config = config.config
     dataset = dataset or (training or {}).get("dataset")
-    ds_type, ds_pretty = DATASETS.get(dataset, (dataset or "unknown", dataset or "unknown data"))
+    ds_type, ds_pretty = _card_dataset(dataset)
     eval_results = []
     if metrics:
         for key, (metric_type, label) in METRICS.items():
@@ -133,7 +127,7 @@ def render_model_card(
         license="apache-2.0",
         pipeline_tag="depth-estimation",
         tags=tags,
-        base_model=init_from if _looks_like_hub_id(init_from) else None,
+        base_model=init_from if looks_like_hub_id(init_from) else None,
         eval_results=eval_results or None,
     )
     sg = {
@@ -143,7 +137,7 @@ def render_model_card(
         "input_multiple": config.input_multiple, "normalization": config.normalization,
     }
     template_kwargs = dict(
-        model_name=model_name, repo_id=repo_id or model_name, backbone_title=get_backbone_class(config.backbone).title,
+        model_name=model_name, repo_id=repo_id or model_name, backbone_title=get_spec(config.backbone).title,
         sg=sg, training=dict(training) if training else None, dataset_pretty=ds_pretty, eval_split=eval_split,
         metrics=dict(metrics) if metrics else None, initial_metrics=dict(initial_metrics) if initial_metrics else None,
         metrics_images=int(metrics.get("images", 0)) if metrics else 0,

@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
-import os
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
-from transformers import AutoConfig, AutoModel, PreTrainedModel
+from transformers import AutoModel, PreTrainedModel
+from transformers import initialization as init
 from transformers.utils import ModelOutput
 
+from . import loading
 from .backbones import BackboneOutput, get_backbone_class
 from .configuration_sg import SGConfig
 from .ops import regress, regress_moments
-from .sampling_gaussian import head_loss, l1_loss, valid_mask
+from .sampling_gaussian import LossSettings, head_loss, l1_loss, valid_mask
 
 
 @dataclass
@@ -40,6 +42,27 @@ class StereoOutput(ModelOutput):
     bin_values: torch.Tensor | None = None
 
 
+def official_init(module: nn.Module) -> None:
+    """The PSMNet / GwcNet / MSNet initialisation rule (``docs/architectures.md`` §1.6).
+
+    Conv2d/Conv3d weights ~ N(0, sqrt(2 / (prod(kernel) * C_out))) (fan-out He); BatchNorm weight 1,
+    bias 0; Linear bias 0. Transposed convolutions and conv biases keep PyTorch's default init, as in
+    the official code (its type checks do not match them).
+    """
+    if type(module) in (nn.Conv2d, nn.Conv3d):
+        n = math.prod(module.kernel_size) * module.out_channels
+        init.normal_(module.weight, 0.0, math.sqrt(2.0 / n))
+    elif isinstance(module, (nn.BatchNorm2d, nn.BatchNorm3d)):
+        init.ones_(module.weight)
+        init.zeros_(module.bias)
+        if module.running_mean is not None:
+            init.zeros_(module.running_mean)
+            init.ones_(module.running_var)
+            init.zeros_(module.num_batches_tracked)
+    elif isinstance(module, nn.Linear) and module.bias is not None:
+        init.zeros_(module.bias)
+
+
 class SGPreTrainedModel(PreTrainedModel):
     """Weight initialisation and loading rules shared by the sg_stereo models."""
 
@@ -51,54 +74,9 @@ class SGPreTrainedModel(PreTrainedModel):
 
     def _init_weights(self, module: nn.Module) -> None:
         """The official initialisation of one module: the network's own ``init_weights`` where it has one
-        (IGEV), else the PSMNet / GwcNet / MSNet rule (``docs/architectures.md`` §1.6)."""
-        from .backbones.layers import official_init
-
+        (IGEV), else the PSMNet / GwcNet / MSNet rule, :func:`official_init`."""
         backbone = getattr(self, "backbone", None)
         getattr(backbone, "init_weights", official_init)(module)
-
-    @staticmethod
-    def _weights_file(path) -> str | None:
-        weights = os.path.join(os.fspath(path), "model.safetensors") if os.path.isdir(os.fspath(path)) else None
-        return weights if weights is not None and os.path.isfile(weights) else None
-
-    @classmethod
-    def _check_weight_shapes(cls, path, config: SGConfig) -> None:
-        """Compare a local ``model.safetensors`` with the network ``config`` builds (on the meta device,
-        so nothing is allocated) and refuse a mismatch -- or a file that is not a readable safetensors
-        file -- with one clear message before transformers reports it table-wise."""
-        weights = cls._weights_file(path)
-        if weights is None:
-            return
-        from safetensors import SafetensorError, safe_open
-
-        with torch.device("meta"):
-            expected = {k: tuple(v.shape) for k, v in SGStereoModel(config).state_dict().items()}
-        try:
-            with safe_open(weights, framework="pt") as f:
-                saved = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}
-        except (SafetensorError, OSError) as exc:
-            raise ValueError(f"{weights} is not a readable safetensors file (truncated or corrupt?): {exc}") from exc
-        if os.path.getsize(weights) < _safetensors_payload_end(weights):
-            raise ValueError(f"{weights} is truncated: its header describes more data than the file holds")
-        wrong = [f"{k} {saved[k]} vs {expected[k]}" for k in expected if k in saved and saved[k] != expected[k]]
-        if wrong:
-            raise ValueError(
-                f"checkpoint {path} does not fit a {config.backbone!r} model with max_disp={config.max_disp}, "
-                f"d_ext={config.d_ext} ({config.num_bins} bins): {len(wrong)} weights differ in shape, e.g. "
-                + "; ".join(wrong[:3])
-            )
-
-    @classmethod
-    def _effective_config(cls, path, kwargs: dict) -> SGConfig:
-        """The config ``from_pretrained`` will build: ``kwargs["config"]`` or the saved one with overrides."""
-        config = kwargs.get("config")
-        if isinstance(config, SGConfig):
-            return config
-        if not os.path.isdir(os.fspath(path)) and not _looks_like_repo_id(path):
-            raise ValueError(f"model directory {os.fspath(path)} does not exist")
-        fields = {k: v for k, v in kwargs.items() if k in SGConfig().to_dict() and k != "config"}
-        return SGConfig.from_pretrained(path, **fields)
 
     @classmethod
     def from_pretrained(cls, pretrained_model_name_or_path, *args: Any, **kwargs: Any):
@@ -108,57 +86,22 @@ class SGPreTrainedModel(PreTrainedModel):
         ``config.backbone``; a backbone class refuses a directory of another backbone. Unlike plain
         transformers (which only warns), a checkpoint whose weights do not match the model built from
         ``config`` -- another backbone, another bin count -- is refused with a ``ValueError`` naming the
-        offending keys, and so is a truncated or corrupt weights file.
+        offending keys, and so is a truncated or corrupt weights file (the policy: :mod:`sg_stereo.loading`).
         """
         path = pretrained_model_name_or_path
-        config = cls._effective_config(path, kwargs)
-        saved = None
-        if isinstance(kwargs.get("config"), SGConfig):
-            try:
-                saved = SGConfig.from_pretrained(path)
-            except (OSError, ValueError):
-                saved = None
-        wanted = cls.backbone_name or config.backbone
-        for other in (saved.backbone if saved is not None else None, config.backbone):
-            if other is not None and other != wanted:
-                raise ValueError(f"checkpoint {path} holds a {other!r} model; it cannot be loaded as {wanted!r}")
+        config = loading.effective_config(path, kwargs)
+        loading.check_backbone(path, cls.backbone_name or config.backbone, config, kwargs)
         target = get_backbone_class(config.backbone)
         if cls is not target:
             return target.from_pretrained(path, *args, **kwargs)
 
         want_info = kwargs.pop("output_loading_info", False)
-        cls._check_weight_shapes(path, config)
+        with torch.device("meta"):  # the shapes the config gives, nothing allocated
+            expected = {k: tuple(v.shape) for k, v in SGStereoModel(config).state_dict().items()}
+        loading.check_weight_shapes(path, config, expected)
         model, info = super().from_pretrained(path, *args, output_loading_info=True, **kwargs)
-        problems = []
-        for field in ("missing_keys", "unexpected_keys", "mismatched_keys"):
-            keys = list(info.get(field) or [])
-            if keys:
-                shown = ", ".join(str(k) for k in keys[:8]) + (" ..." if len(keys) > 8 else "")
-                problems.append(f"{len(keys)} {field.replace('_', ' ')} ({shown})")
-        if problems:
-            raise ValueError(
-                f"checkpoint {path} does not match a {model.config.backbone!r} model "
-                f"with {model.config.num_bins} bins: " + "; ".join(problems)
-            )
+        loading.check_loading_info(path, model.config, info)
         return (model, info) if want_info else model
-
-
-def _looks_like_repo_id(path) -> bool:
-    """``"user/name"`` (a Hub repo id) rather than a local path: one slash, and ``user`` is no local folder."""
-    text = os.fspath(path)
-    return text.count("/") == 1 and not text.startswith((".", "/", "~")) and not os.path.isdir(text.split("/")[0])
-
-
-def _safetensors_payload_end(path: str) -> int:
-    """The file size a safetensors file's header promises: 8 + header length + end of the last tensor."""
-    import json
-    import struct
-
-    with open(path, "rb") as f:
-        (length,) = struct.unpack("<Q", f.read(8))
-        header = json.loads(f.read(length))
-    ends = [v["data_offsets"][1] for k, v in header.items() if k != "__metadata__"]
-    return 8 + length + max(ends, default=0)
 
 
 class SGStereoModel(SGPreTrainedModel):
@@ -169,10 +112,13 @@ class SGStereoModel(SGPreTrainedModel):
     for all of them. Each subclass declares its backbone's facts as class attributes (see
     :mod:`sg_stereo.backbones`) and its network as ``network_class``, built as ``self.backbone``.
 
-    ``forward(left, right, disparity=None, valid=None)``: ``left``/``right`` ``[B, 3, H, W]`` float
-    images normalised as the backbone expects (``config.normalization``), H and W multiples of
-    ``config.input_multiple``. With ``disparity`` ``[B, H, W]`` (pixels) the configured loss is
-    computed over every training head with ``config.head_weights``.
+    ``forward(left, right, disparity=None, valid=None, loss_settings=None)``: ``left``/``right``
+    ``[B, 3, H, W]`` float images normalised as the backbone expects (``config.normalization``), H and W
+    multiples of ``config.input_multiple``. With ``disparity`` ``[B, H, W]`` (pixels) the configured loss is
+    computed over every training head with ``config.head_weights``; ``loss_settings`` (e.g.
+    ``{"loss": "smooth_l1"}`` or ``{"sigma": 2.0}``, the fields of
+    :data:`~sg_stereo.sampling_gaussian.LOSS_FIELDS`) replaces the config's loss fields for this call only,
+    as the training loop's warm-up loss and sigma schedule do: the config is never changed.
     """
 
     # the backbone's facts; every registered subclass sets them
@@ -234,18 +180,20 @@ class SGStereoModel(SGPreTrainedModel):
         disparity: torch.Tensor | None = None,
         valid: torch.Tensor | None = None,
         return_dict: bool | None = None,
+        loss_settings: dict[str, Any] | None = None,
         **kwargs: Any,
     ) -> StereoOutput:
         """Run the network. See the class docstring for the inputs; returns a :class:`StereoOutput`."""
         self._check_inputs(left, right)
         cfg = self.config
+        loss_cfg = LossSettings(cfg, **loss_settings) if loss_settings else cfg
         out: BackboneOutput = self.backbone(left, right)
-        need_log = disparity is not None and cfg.loss in ("ce", "laplacian_ce")
+        need_log = disparity is not None and loss_cfg.loss in ("ce", "laplacian_ce")
         heads = [regress(logits, tuple(left.shape[-2:]), cfg.interpolation, cfg.d_ext, need_log) for logits in out.logits]
         own = list(out.own_disparities or [None] * len(heads))
         refinements, refinement_weights = list(out.refinements or ()), list(out.refinement_weights or ())
         disparities = [d if d is not None else h.disparity for h, d in zip(heads, own)] + refinements
-        final = disparities[-1]
+        final = out.final_disparity(heads[-1].disparity)
 
         loss = None
         if disparity is not None:
@@ -257,7 +205,7 @@ class SGStereoModel(SGPreTrainedModel):
             weights = cfg.head_weights if self.training else [1.0] * len(heads)
             if len(weights) != len(heads):
                 raise ValueError(f"config.head_weights has {len(weights)} entries for {len(heads)} heads")
-            loss = sum(w * head_loss(cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
+            loss = sum(w * head_loss(loss_cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
             loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
 
         return StereoOutput(
@@ -284,12 +232,7 @@ class SGStereoModel(SGPreTrainedModel):
         out: BackboneOutput = self.backbone(left, right)
         cfg = self.config
         disparity, std = regress_moments(out.logits[-1], tuple(left.shape[-2:]), cfg.interpolation, cfg.d_ext, rows_per_chunk)
-        own = (out.own_disparities or [None])[-1]
-        if out.refinements:
-            disparity = out.refinements[-1]
-        elif own is not None:
-            disparity = own
-        return disparity, std
+        return out.final_disparity(disparity), std
 
     def train(self, mode: bool = True):
         if mode and getattr(self, "is_inference_optimized", False):
@@ -322,5 +265,4 @@ def count_parameters(model: nn.Module, inference_only: bool = False) -> int:
     return total
 
 
-AutoConfig.register("sg-stereo", SGConfig, exist_ok=True)
-AutoModel.register(SGConfig, SGStereoModel, exist_ok=True)
+AutoModel.register(SGConfig, SGStereoModel, exist_ok=True)  # AutoConfig: sg_stereo/configuration_sg.py

@@ -25,6 +25,8 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from .cpu import cpu_has_native_bf16  # re-exported: its one home is sg_stereo/cpu.py
+
 __all__ = ["auto_dtype", "cpu_has_native_bf16", "fold_batchnorm", "optimize_for_inference", "use_channels_last"]
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
@@ -129,17 +131,6 @@ def optimize_for_inference(model, fold: bool = True, channels_last: bool = True)
         p.requires_grad_(False)
     optimized.is_inference_optimized = True
     return optimized
-
-
-def cpu_has_native_bf16() -> bool:
-    """Whether this CPU computes bfloat16 natively (AVX512-BF16 or AMX-BF16). Without it oneDNN emulates
-    bf16, which is many times slower than float32 (about 20x on AVX2)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            flags = f.read()
-    except OSError:  # not Linux: no way to tell, take the safe answer
-        return False
-    return "avx512_bf16" in flags or "amx_bf16" in flags
 
 
 def auto_dtype(device: torch.device | str) -> torch.dtype:

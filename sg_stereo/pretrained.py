@@ -18,9 +18,27 @@ When neither exists, :func:`default_model_path` raises a ``FileNotFoundError`` t
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
-__all__ = ["DEFAULT_MODEL_ENV", "DEFAULT_MODEL_NAME", "default_model_path", "shipped_model_dir"]
+__all__ = ["DEFAULT_MODEL_ENV", "DEFAULT_MODEL_NAME", "HUB_ID", "default_model_path", "looks_like_hub_id",
+           "shipped_model_dir"]
+
+#: A Hub repo id: ``user/name``.
+HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
+
+
+def looks_like_hub_id(text) -> bool:
+    """Whether ``text`` names a Hub repo (``user/name``) rather than a local path: it has that form, nothing
+    exists at that path, and ``user`` is no local folder (``outputs/run`` beside an ``outputs/`` folder is a
+    local path that does not exist yet). The one rule every loader, the model card and the commands follow."""
+    if not text:
+        return False
+    text = os.fspath(text)
+    if not HUB_ID.fullmatch(text):
+        return False
+    path = Path(text)
+    return not path.exists() and not path.parent.is_dir()
 
 #: Name of the shipped model's directory under ``pretrained/``.
 DEFAULT_MODEL_NAME = "sg-stereo-synthetic"

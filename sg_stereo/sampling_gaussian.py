@@ -228,6 +228,49 @@ def l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = N
     return _masked_mean((pred - gt).abs(), valid)
 
 
+#: The config fields a training step may set for itself (:class:`LossSettings`).
+LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target")
+
+
+class LossSettings:
+    """A model config seen through one step's own loss fields, without changing the config.
+
+    The training loop's warm-up loss and sigma schedule change ``loss`` and ``sigma`` from step to step;
+    the model's config (what ``save_pretrained`` writes) keeps the run's final values. Reads any config
+    attribute; ``LOSS_FIELDS`` may be replaced::
+
+        settings = LossSettings(model.config, loss="smooth_l1", sigma=2.0)
+        head_loss(settings, head, gt, mask)
+    """
+
+    def __init__(self, config: "SGConfig", **overrides) -> None:
+        unknown = sorted(set(overrides) - set(LOSS_FIELDS))
+        if unknown:
+            raise ValueError(f"loss settings {unknown} are not loss fields; a step may set {list(LOSS_FIELDS)}")
+        from .configuration_sg import LOSS_NAMES
+
+        if "loss" in overrides and overrides["loss"] not in LOSS_NAMES:
+            raise ValueError(f"loss must be one of {list(LOSS_NAMES)}, got {overrides['loss']!r}")
+        for name in ("sigma", "laplace_b"):
+            if name in overrides and not float(overrides[name]) > 0:
+                raise ValueError(f"{name} must be > 0, got {overrides[name]!r}")
+        if "sg_lambda" in overrides and float(overrides["sg_lambda"]) < 0:
+            raise ValueError(f"sg_lambda must be >= 0, got {overrides['sg_lambda']!r}")
+        if "sg_target" in overrides and overrides["sg_target"] not in SG_TARGETS:
+            raise ValueError(f"sg_target must be one of {list(SG_TARGETS)}, got {overrides['sg_target']!r}")
+        self._config = config
+        self._overrides = dict(overrides)
+
+    def __getattr__(self, name: str):
+        overrides = self.__dict__.get("_overrides", {})
+        if name in overrides:
+            return overrides[name]
+        return getattr(self.__dict__["_config"], name)
+
+    def __repr__(self) -> str:
+        return f"LossSettings({self._config.backbone!r}, {self._overrides})"
+
+
 def valid_mask(config: "SGConfig", gt: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
     """Training pixels: finite ``gt`` with ``min_valid_disp < gt < max_valid_disp`` and the dataset's mask."""
     mask = torch.isfinite(gt) & (gt > config.min_valid_disp) & (gt < config.max_valid_disp)

@@ -2,8 +2,7 @@
 argument is one ``error:`` line with exit status 2 (subprocesses, no traceback); ``scripts/*.py`` run the same functions;
 ``sg-stereo env`` reports versions, threads, the CPU's bf16 support and CUDA.
 
-``predict`` and ``export`` dispatch to ``sg_stereo.inference.cli`` and ``sg_stereo.export`` (written beside
-this module by another change); their tests fail until those modules exist.
+Every sub-command is one module of ``sg_stereo/commands/``; no other module of the package parses arguments.
 """
 
 from __future__ import annotations
@@ -18,8 +17,9 @@ from pathlib import Path
 import pytest
 
 from helpers import run_main
-from sg_stereo.cli import COMMANDS, command_main, environment, format_environment
-from sg_stereo.cli import main as cli_main
+from sg_stereo.commands import COMMANDS, command_main
+from sg_stereo.commands import main as cli_main
+from sg_stereo.commands.env import environment, format_environment
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -70,6 +70,21 @@ SUBPROCESS_CASES = ("train", "predict", "env")
 
 def test_every_command_has_a_bad_argument_case():
     assert set(BAD_ARGUMENTS) == set(COMMANDS) == {"train", "predict", "evaluate", "export", "convert", "make-synthetic", "env"}
+
+
+def test_every_command_is_one_module_of_the_command_layer():
+    """One file per sub-command in sg_stereo/commands/, and argument parsing nowhere else in the package."""
+    package = REPO / "sg_stereo"
+    for name, (target, _) in COMMANDS.items():
+        module = target.partition(":")[0]
+        assert module == f"sg_stereo.commands.{name.replace('-', '_')}", (name, target)
+        assert (package / "commands" / f"{name.replace('-', '_')}.py").is_file(), name
+    outside = [str(p.relative_to(REPO)) for p in package.rglob("*.py")
+               if "argparse" in p.read_text() and p.parent.name != "commands"]
+    assert outside == [], f"argparse outside sg_stereo/commands/: {outside}"
+    from sg_stereo import cli
+
+    assert cli.main is cli_main  # the console script (sg_stereo.cli:main) is the dispatcher
 
 
 def test_top_level_help_lists_every_command(capsys):

@@ -270,7 +270,7 @@ def test_evaluate_script_missing_folder_is_one_error_line(missing, tmp_path, cap
         code, stderr = proc.returncode, proc.stderr
     else:  # its main(argv) in this process
         from helpers import run_main
-        from sg_stereo.evaluation import main
+        from sg_stereo.commands.evaluate import main
 
         code = run_main(main, argv)
         stderr = capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""Evaluation extras: errors by disparity range, sparsification / AUSE, multimodality.
+"""Evaluation extras: errors by disparity range, sparsification / AUSE, multimodality, scorers of one's own.
 
 Hand-worked examples pin the numbers; a planted predictor checks the integration into ``evaluate``
 exactly, and a tiny random MSNet2D (32 x 64 images, max_disp 32) runs ``evaluate`` and the CLI end to end.
@@ -15,16 +15,16 @@ import torch
 from helpers import planted_predictor
 
 from sg_stereo import SGConfig, SGStereoModel
+from sg_stereo.commands.evaluate import main, parse_args
 from sg_stereo.evaluation import (
     evaluate,
     format_by_range,
     format_confidence,
-    main,
     multimodality_of,
-    parse_args,
     sample_masks,
 )
 from sg_stereo.inference import StereoPredictor
+from sg_stereo.scorers import Prediction, Scorer
 from sg_stereo.metrics import (
     RangeAccumulator,
     multimodality,
@@ -121,6 +121,62 @@ def test_confidence_subsampling_is_deterministic():
     assert a["confidence"]["pixels"] == 20 and a["confidence"] == b["confidence"]
     with pytest.raises(ValueError, match="confidence_pixels"):
         evaluate(Planted(planted), [_sample(0, gt)], confidence=True, confidence_pixels=0)
+
+
+# ------------------------------------------------------------------------------ a scorer of one's own
+class BadPixels(Scorer):
+    """``result["bad1_pixels"]``: how many ``all`` pixels are more than 1 px off (a new extra: one class)."""
+
+    key = "bad1_pixels"
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def update(self, sample: dict, prediction: Prediction) -> None:
+        if "all" in prediction.masks:
+            errors = np.abs(prediction.disparity - prediction.ground_truth)[prediction.masks["all"]]
+            self.count += int((errors > 1.0).sum())
+
+    def result(self) -> int:
+        return self.count
+
+
+class SeenBatches(Scorer):
+    """Two keys from ``write`` and the batches as ``update_batch`` gets them (dataset indices)."""
+
+    def __init__(self) -> None:
+        self.batches: list[list[int]] = []
+        self.sum, self.pixels = 0.0, 0
+
+    def update_batch(self, samples, predictions) -> None:
+        self.batches.append([p.index for p in predictions])
+        for p in predictions:
+            self.sum += float(p.disparity.sum(dtype=np.float64))
+            self.pixels += p.disparity.size
+
+    def write(self, result: dict) -> None:
+        result["batches"] = self.batches
+        result["mean_prediction"] = self.sum / self.pixels
+
+
+def test_an_extra_is_one_scorer_class():
+    planted = {0: (GT + ERR)[:1], 1: (GT + ERR)[1:]}
+    dataset = [_sample(0, GT[:1].copy()), _sample(1, GT[1:].copy())]
+    plain = evaluate(Planted(planted), dataset, by_range=True)
+    result = evaluate(Planted(planted), dataset, by_range=True, scorers=[BadPixels(), SeenBatches()])
+    # |error| on the 7 pixels with ground truth: .5 4 1.5 0 | 2.5 1 6 (1.0 is not > 1)
+    assert result["bad1_pixels"] == 4
+    assert result["mean_prediction"] == pytest.approx(float((GT + ERR).astype(np.float64).mean()))
+    assert list(result)[-3:] == ["bad1_pixels", "batches", "mean_prediction"]  # after the built-in keys
+    for key in ("summary", "per_image", "by_range", "masks"):
+        assert result[key] == plain[key]
+    # update_batch sees the batches the predictor ran: consecutive pairs of one size, at most batch_size
+    wide = np.full((2, 4), 5.0, np.float32)
+    sizes = [_sample(0, GT[:1].copy()), _sample(1, GT[1:].copy()), _sample(2, wide), _sample(0, GT[:1].copy())]
+    predictor = Planted({**planted, 2: wide + 0.5})
+    predictor.batch_size = 2
+    mixed = evaluate(predictor, sizes, scorers=[SeenBatches()])
+    assert mixed["batches"] == [[0, 1], [2], [3]] and mixed["images"] == 4
 
 
 # ------------------------------------------------------------------------------ sparsification

@@ -17,7 +17,8 @@ pytest.importorskip("onnxruntime")
 
 from helpers import torch_threads  # noqa: E402
 from sg_stereo import SGConfig, SGStereoModel, StereoPredictor  # noqa: E402
-from sg_stereo.export import main, min_dynamic_width, to_onnx  # noqa: E402
+from sg_stereo.commands.export import main  # noqa: E402
+from sg_stereo.export import min_dynamic_width, to_onnx  # noqa: E402
 from sg_stereo.inference.onnx_backend import OnnxStereoModel  # noqa: E402
 from sg_stereo.ops import shifted_right  # noqa: E402
 

@@ -183,7 +183,7 @@ def test_train_on_a_folder(folder, tmp_path):
 
 def test_evaluate_a_folder(folder, tmp_path, capsys):
     from sg_stereo import SGConfig, SGStereoModel
-    from sg_stereo.evaluation import main as evaluate_main
+    from sg_stereo.commands.evaluate import main as evaluate_main
 
     SGStereoModel(SGConfig(backbone="msnet2d", max_disp=32)).save_pretrained(tmp_path / "model")
     rc = evaluate_main(["--model", str(tmp_path / "model"), "--dataset", "folder", "--data-root", str(folder),

@@ -430,7 +430,7 @@ def _load_script(name: str):
 def test_predict_script_single_and_folder(gwc_dir, pair, gwc_single, tmp_path, capsys):
     from sg_stereo.data.formats import read_kitti_disparity, read_pfm
 
-    from sg_stereo.inference import cli as script
+    from sg_stereo.commands import predict as script
 
     assert _load_script("predict").main is script.main  # scripts/predict.py is a thin wrapper
     lp, rp = tmp_path / "scene.png", tmp_path / "scene_right.png"
@@ -468,7 +468,7 @@ def test_predict_script_single_and_folder(gwc_dir, pair, gwc_single, tmp_path, c
     np.testing.assert_allclose(read_pfm(out2 / "b_disp.pfm"), gwc_single.disparity, atol=1e-4, rtol=0)
 
     cv2.imwrite(str(ld / "c.png"), pair[0][:, :, ::-1])
-    with pytest.raises(SystemExit, match=r"no right image for 1 left image.*c\.png"):
+    with pytest.raises(script.UsageError, match=r"no right image for 1 left image.*c\.png"):
         script.run_predict([str(ld), str(rd), "--model", str(gwc_dir)])
     capsys.readouterr()
     assert script.main([str(lp), str(rd), "--model", str(gwc_dir)]) == 2

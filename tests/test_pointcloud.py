@@ -124,7 +124,7 @@ def test_predictor_results_carry_the_left_image_and_cli_writes_ply(tmp_path, cap
     import cv2
 
     from sg_stereo import SGConfig, SGStereoModel
-    from sg_stereo.inference.cli import main
+    from sg_stereo.commands.predict import main
 
     torch.manual_seed(0)
     model = SGStereoModel(SGConfig(backbone="msnet2d", max_disp=16)).eval()

@@ -36,7 +36,7 @@ def run_script(*args: str | Path) -> subprocess.CompletedProcess:
 
 def run_predict(*args: str | Path) -> subprocess.CompletedProcess:
     """``main(ARGS)`` of scripts/predict.py in this process: its exit status, stdout and stderr."""
-    from sg_stereo.inference.cli import main
+    from sg_stereo.commands.predict import main
 
     argv = [str(a) for a in args]
     out, err = io.StringIO(), io.StringIO()

@@ -152,7 +152,7 @@ def test_natural_textures_are_textured_deterministic_and_differ_from_procedural(
 
 
 def test_natural_textures_without_scikit_image(monkeypatch):
-    monkeypatch.setattr(synthetic, "_PHOTOS", None)
+    monkeypatch.setattr(synthetic.textures, "_PHOTOS", None)  # the cache lives in the textures module
     monkeypatch.setitem(sys.modules, "skimage", None)
     monkeypatch.setitem(sys.modules, "skimage.data", None)
     with pytest.raises(ImportError, match="pip install scikit-image"):

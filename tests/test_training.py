@@ -23,11 +23,12 @@ from safetensors.torch import load_file
 from sg_stereo import SGStereoModel
 from sg_stereo.data import generate_synthetic_sceneflow
 from helpers import assert_metrics_close, run_main
+from sg_stereo.commands.train import config_from_args
 from sg_stereo.training import (
+    MAIN_JOB_PRESET,
     MAIN_JOB_STEPS,
     CorruptCheckpointError,
     TrainingConfig,
-    config_from_args,
     latest_checkpoint,
     lr_lambda_factory,
     parse_interval,
@@ -191,7 +192,7 @@ def test_resume_skips_a_corrupt_checkpoint(uninterrupted, tmp_path, caplog):
 
 
 def test_resume_with_every_checkpoint_corrupt_is_one_error_line(uninterrupted, tmp_path, capsys):
-    from sg_stereo.training import main as train_main
+    from sg_stereo.commands.train import main as train_main
 
     _, _, out = uninterrupted
     run = tmp_path / "all_corrupt"
@@ -420,8 +421,9 @@ def test_main_job_defaults():
     assert {**preset.to_dict(), "max_steps": None, "max_disp": None} == cfg.to_dict()  # the preset is the defaults
     assert preset.sg_config().to_dict() == cfg.sg_config().to_dict()
     # `make train` (the main job) runs the GwcNet-g preset: the same data protocol, a network that matches
-    main_job = TrainingConfig.from_yaml(REPO_ROOT / "configs" / "synthetic_sg_gwcnet-g.yaml")
-    assert "--config configs/synthetic_sg_gwcnet-g.yaml" in (REPO_ROOT / "Makefile").read_text()
+    main_job = TrainingConfig.from_yaml(REPO_ROOT / MAIN_JOB_PRESET)
+    assert f"--config {MAIN_JOB_PRESET}" in (REPO_ROOT / "Makefile").read_text()
+    assert f"--config {MAIN_JOB_PRESET}" in (REPO_ROOT / "README.md").read_text()
     assert (main_job.backbone, main_job.loss, main_job.max_steps, main_job.head_init_scale) == ("gwcnet-g", "sg", MAIN_JOB_STEPS, 0.1)
     main_job.validate()
 
@@ -444,7 +446,9 @@ def test_flags_override_yaml(tmp_path):
     bad.write_text("backbone: msnet2d\nlearning_rate: 0.1\n")
     with pytest.raises(ValueError, match="learning_rate"):
         config_from_args(["--config", str(bad)])
-    with pytest.raises(SystemExit):
+    from sg_stereo.commands.base import UsageError
+
+    with pytest.raises(UsageError, match="unrecognized arguments: --no-such-flag"):
         config_from_args(["--no-such-flag", "1"])
 
 
@@ -518,7 +522,7 @@ def test_eval_results_equal_evaluate_script(dataset, data, tmp_path):
     Both sides run one torch thread, the same code path on the same machine; they are compared to a relative
     1e-6 (float32 sums in two processes need not agree to the last bit), far below what a planted
     difference in the masking rule or the padding moves (checked at the end)."""
-    from sg_stereo.evaluation import main as evaluate_main
+    from sg_stereo.commands.evaluate import main as evaluate_main
 
     if dataset == "synthetic":
         root, overrides = data["small"], {}
@@ -573,7 +577,7 @@ TRAIN_SCRIPT_ERRORS = {
 def test_train_script_errors(case, tmp_path, capsys):
     """One case runs scripts/train.py in a subprocess; the others its ``main(argv)`` in this process (an
     escaping exception fails the test as a traceback would)."""
-    from sg_stereo.training import main as train_main
+    from sg_stereo.commands.train import main as train_main
 
     flags, word = TRAIN_SCRIPT_ERRORS[case]
     argv = [*flags, "--output-dir", str(tmp_path / "o"), "--no-progress-bar"]

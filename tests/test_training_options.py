@@ -135,6 +135,39 @@ def test_sigma_schedule_trains_wide_first_and_saves_the_model_sigma(tmp_path, sm
             tiny(tmp_path, small_set, **bad).validate()
 
 
+def test_a_model_saved_mid_schedule_keeps_the_final_loss_and_sigma(tmp_path, small_set, monkeypatch):
+    """A warm-up loss and a sigma schedule still running at a mid-run evaluation: the model directory written
+    there has the run's own loss and sigma in config.json and in the card, and the step losses are still
+    those of the schedule (the loss fields reach the forward as arguments, never through the config)."""
+    from sg_stereo.training.loop import step_loss_settings
+    from sg_stereo.training.run import Run
+
+    saved = []
+    real_write = Run.write_model
+
+    def spy(self, metrics, extra=None):  # what each write leaves on disk, and the live config at that moment
+        card = real_write(self, metrics, extra)
+        config = json.loads((Path(self.cfg.output_dir) / "config.json").read_text())
+        saved.append((self.state.step, config["loss"], config["sigma"], self.unwrapped.config.loss,
+                      self.unwrapped.config.sigma, (Path(self.cfg.output_dir) / "README.md").read_text()))
+        return card
+
+    monkeypatch.setattr(Run, "write_model", spy)
+    cfg = tiny(tmp_path / "mid", small_set, loss="sg", warmup_loss="smooth_l1", warmup_loss_steps=3, sigma_start=4.0,
+               sigma_schedule_steps=4, max_steps=4, eval_every="1", eval_max_pairs=1)
+    assert step_loss_settings(cfg, 0) == {"loss": "smooth_l1", "sigma": 4.0}
+    assert step_loss_settings(cfg, 3) == {"sigma": pytest.approx(4.0 * (0.5 / 4.0) ** 0.75)}
+    train(cfg)
+    assert [row[0] for row in saved] == [1, 2, 3, 4]  # three mid-run writes, then the final one
+    for step, loss, sigma, live_loss, live_sigma, card in saved:
+        assert (loss, sigma, live_loss, live_sigma) == ("sg", 0.5, "sg", 0.5), step
+        assert "| σ (bins of the supervised distribution) | 0.5 |" in card, step
+        assert "| loss | `sg`" in card, step
+    # step 1 trained with the warm-up loss (smooth L1 does not depend on sigma), the last with SG
+    train(tiny(tmp_path / "plain", small_set, loss="smooth_l1", max_steps=1, eval_split="none"))
+    assert step_losses(tmp_path / "mid")[1] == pytest.approx(step_losses(tmp_path / "plain")[1], rel=1e-6)
+
+
 def test_channels_last_training_saves_a_loadable_model(tmp_path, small_set, monkeypatch):
     import sg_stereo.optimization as optimization
 

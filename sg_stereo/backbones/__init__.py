@@ -8,29 +8,29 @@ A backbone is one file in this package holding two classes:
   :class:`BackboneOutput`; its ``init_weights(module)`` applies the official initialisation to one
   module.
 * the **model**, a subclass of :class:`~sg_stereo.SGStereoModel` decorated with
-  :func:`register_backbone`, which declares the backbone's facts as class attributes
-  (``backbone_name``, ``title``, ``official_head_weights``, ``input_multiple``, ``bin_multiple``,
-  ``normalization``, ``min_input_size``, ``training_only_modules``, ``network_class``). The config
-  validation, the predictor, the data pipeline and the model card read them from here.
+  :func:`register_backbone`, naming its ``backbone_name`` and ``network_class``. Its facts (``title``,
+  ``official_head_weights``, ``input_multiple``, ``bin_multiple``, ``normalization``, ``min_input_size``,
+  ``training_only_modules``, ``channels_last_dims``) live in its :class:`~sg_stereo.backbone_specs.BackboneSpec`
+  (``sg_stereo/backbone_specs.py``), which the config reads without importing any network; the decorator
+  sets them on the class. A model class whose name has no spec declares the facts as class attributes
+  instead, and the decorator registers the spec made from them.
 
-Adding a backbone means adding such a file: the registry imports every module of this package the
-first time a name is looked up.
+Adding a backbone means adding such a file (and its spec, or the class attributes): a name without a
+spec makes the registry import every module of this package the first time it is looked up.
 """
 
 from __future__ import annotations
 
 import importlib
 import pkgutil
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, fields
 
 import torch
 from transformers.utils import ModelOutput
 
-if TYPE_CHECKING:  # pragma: no cover
-    from ..modeling_sg import SGStereoModel
+from ..backbone_specs import BACKBONE_SPECS, BackboneSpec, register_spec
 
-__all__ = ["BackboneOutput", "backbone_names", "get_backbone_class", "register_backbone"]
+__all__ = ["BackboneOutput", "FACT_FIELDS", "backbone_names", "get_backbone_class", "register_backbone"]
 
 _REGISTRY: dict[str, type] = {}
 _DISCOVERED = False
@@ -59,14 +59,39 @@ class BackboneOutput(ModelOutput):
     refinements: tuple[torch.Tensor, ...] | None = None
     refinement_weights: tuple[float, ...] | None = None
 
+    def final_disparity(self, regressed: torch.Tensor) -> torch.Tensor:
+        """The model's output ``[B, H, W]``, given ``regressed``, the soft-argmax of the last distribution head:
+        the last refinement where there are any, else the network's own disparity of the last head where it
+        has one, else ``regressed``. The one statement of this rule (training, evaluation and the banded
+        inference path all use it)."""
+        if self.refinements:
+            return self.refinements[-1]
+        own = (self.own_disparities or [None])[-1]
+        return regressed if own is None else own
 
-def register_backbone(model_class: type["SGStereoModel"]) -> type["SGStereoModel"]:
-    """Class decorator: make ``model_class`` the model of ``SGConfig(backbone=model_class.backbone_name)``."""
+
+#: The :class:`BackboneSpec` fields a model class carries as class attributes.
+FACT_FIELDS = tuple(f.name for f in fields(BackboneSpec) if f.name not in ("name", "module"))
+
+
+def register_backbone(model_class: type) -> type:
+    """Class decorator: make ``model_class`` the model of ``SGConfig(backbone=model_class.backbone_name)``.
+
+    With a spec of that name in :data:`~sg_stereo.backbone_specs.BACKBONE_SPECS`, its facts become the
+    class's attributes; without one, the class's attributes become a new registered spec."""
     name = getattr(model_class, "backbone_name", "")
     if not name:
         raise ValueError(f"{model_class.__name__} must set backbone_name to be registered")
     if _REGISTRY.get(name, model_class) is not model_class:
         raise ValueError(f"backbone {name!r} is already registered by {_REGISTRY[name].__name__}")
+    spec = BACKBONE_SPECS.get(name)
+    if spec is None:
+        facts = {f: getattr(model_class, f) for f in FACT_FIELDS}
+        facts["official_head_weights"] = tuple(facts["official_head_weights"])
+        register_spec(BackboneSpec(name, **facts))
+    else:
+        for f in FACT_FIELDS:
+            setattr(model_class, f, getattr(spec, f))
     _REGISTRY[name] = model_class
     return model_class
 
@@ -87,9 +112,15 @@ def backbone_names() -> tuple[str, ...]:
     return tuple(_REGISTRY)
 
 
-def get_backbone_class(name: str) -> type["SGStereoModel"]:
-    """The model class registered under ``name``; ``ValueError`` listing the choices otherwise."""
-    _discover()
+def get_backbone_class(name: str) -> type:
+    """The model class registered under ``name`` (importing only its module when its spec names one);
+    ``ValueError`` listing the choices otherwise."""
+    if name not in _REGISTRY:
+        spec = BACKBONE_SPECS.get(name)
+        if spec is not None and spec.module:
+            importlib.import_module(spec.module)
+        else:
+            _discover()
     if name not in _REGISTRY:
         raise ValueError(f"unknown backbone {name!r}; choose one of {list(_REGISTRY)}")
     return _REGISTRY[name]

@@ -80,6 +80,4 @@ class GwcNetGModel(IndependentHeadsModel):
     """GwcNet-g with Sampling-Gaussian supervision (its group-wise correlation volume and independent heads)."""
 
     backbone_name = "gwcnet-g"
-    title = "GwcNet-g"
-    bin_multiple = 4
     network_class = GwcNetGBackbone

@@ -709,11 +709,4 @@ class IGEVModel(SGStereoModel):
     """
 
     backbone_name = "igev"
-    title = "IGEV-Stereo"
-    official_head_weights = (1.0,)
-    input_multiple = 32
-    bin_multiple = 8
-    normalization = "0-255"
-    training_only_modules = ("spx", "spx_2", "spx_4")
     network_class = IGEVBackbone
-    channels_last_dims = ()  # its GRUs' small 2D convolutions gain nothing from it (measured)

@@ -6,11 +6,8 @@ Each returns an ``nn.Sequential`` so that the state-dict keys are the official `
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import nn
-from transformers import initialization as init
 
 from ..modeling_sg import SGStereoModel
 from ..ops import gwc_volume
@@ -111,28 +108,5 @@ class IndependentHeadsNetwork(nn.Module):
 
 class IndependentHeadsModel(SGStereoModel):
     """Base of the GwcNet-g / MSNet models: four heads ``classif0..3`` (see :func:`independent_heads`)
-    weighted 0.5 / 0.5 / 0.7 / 1.0, of which ``classif0..2`` run in training only."""
-
-    official_head_weights = (0.5, 0.5, 0.7, 1.0)
-    training_only_modules = ("classif0", "classif1", "classif2")
-
-
-def official_init(module: nn.Module) -> None:
-    """The PSMNet / GwcNet / MSNet initialisation rule (``docs/architectures.md`` §1.6).
-
-    Conv2d/Conv3d weights ~ N(0, sqrt(2 / (prod(kernel) * C_out))) (fan-out He); BatchNorm weight 1,
-    bias 0; Linear bias 0. Transposed convolutions and conv biases keep PyTorch's default init, as in
-    the official code (its type checks do not match them).
-    """
-    if type(module) in (nn.Conv2d, nn.Conv3d):
-        n = math.prod(module.kernel_size) * module.out_channels
-        init.normal_(module.weight, 0.0, math.sqrt(2.0 / n))
-    elif isinstance(module, (nn.BatchNorm2d, nn.BatchNorm3d)):
-        init.ones_(module.weight)
-        init.zeros_(module.bias)
-        if module.running_mean is not None:
-            init.zeros_(module.running_mean)
-            init.ones_(module.running_var)
-            init.zeros_(module.num_batches_tracked)
-    elif isinstance(module, nn.Linear) and module.bias is not None:
-        init.zeros_(module.bias)
+    weighted 0.5 / 0.5 / 0.7 / 1.0, of which ``classif0..2`` run in training only (their specs,
+    ``sg_stereo/backbone_specs.py``, say so)."""

@@ -111,5 +111,4 @@ class MSNet2DModel(IndependentHeadsModel):
     """MobileStereoNet-2D with Sampling-Gaussian supervision (its 2D aggregation, whose channels are the bins (any bin count))."""
 
     backbone_name = "msnet2d"
-    title = "MobileStereoNet-2D"
     network_class = MSNet2DBackbone

@@ -60,6 +60,4 @@ class MSNet3DModel(IndependentHeadsModel):
     """MobileStereoNet-3D with Sampling-Gaussian supervision (its group-wise correlation volume and 3D MobileNet blocks)."""
 
     backbone_name = "msnet3d"
-    title = "MobileStereoNet-3D"
-    bin_multiple = 4
     network_class = MSNet3DBackbone

@@ -127,8 +127,4 @@ class PSMNetModel(SGStereoModel):
     inputs, H and W multiples of 16 and at least 256 (the 64x64 pooling branch at 1/4 resolution)."""
 
     backbone_name = "psmnet"
-    title = "PSMNet (stacked hourglass)"
-    official_head_weights = (0.5, 0.7, 1.0)
-    bin_multiple = 4
-    min_input_size = 256
     network_class = PSMNetBackbone

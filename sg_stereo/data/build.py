@@ -9,6 +9,7 @@ from typing import Any, Optional, Sequence, Union
 import datasets
 
 from .formats import StereoDataError
+from .registry import dataset_names, get_dataset_spec
 from .loaders import (
     SampleTransform,
     StereoDecoder,
@@ -22,7 +23,8 @@ PathLike = Union[str, os.PathLike]
 
 __all__ = ["DATASET_NAMES", "build_dataset"]
 
-DATASET_NAMES = ("synthetic", "sceneflow", "kitti2012", "kitti2015", "kitti-mix", "middlebury", "folder")
+#: The names :func:`build_dataset` takes (the dataset registry's, :mod:`sg_stereo.data.registry`).
+DATASET_NAMES = dataset_names()
 
 _KITTI_DIRS = {
     2012: ("kitti2012", "KITTI2012", "2012", "kitti_2012", "KITTI_2012", "data_stereo_flow"),
@@ -78,17 +80,16 @@ def build_dataset(
     Returns:
         The dataset (see :mod:`sg_stereo.data.loaders` for the sample layout).
     """
-    key = name.lower().replace("_", "-")
-    if key in ("synthetic", "sceneflow"):
+    spec = get_dataset_spec(name)  # ValueError naming the datasets for an unknown name
+    if spec.layout == "sceneflow":
         sf_split = "test" if split == "val" else split
-        if key == "synthetic":
+        if spec.generated:
             kwargs.setdefault("subsets", ("flyingthings3d",))
         return load_sceneflow(root, sf_split, max_disp=max_disp, transform=transform, **kwargs)
-    if key in ("kitti2012", "kitti2015", "kitti12", "kitti15"):
-        year = 2012 if key.endswith("12") else 2015
+    if spec.layout == "kitti":
         kmax = kwargs.pop("kitti_max_disp", None)
-        return load_kitti(root, year, split, max_disp=kmax, transform=transform, **kwargs)
-    if key in ("kitti-mix", "kitti"):
+        return load_kitti(root, int(spec.name[-4:]), split, max_disp=kmax, transform=transform, **kwargs)
+    if spec.layout == "kitti-mix":
         r12, r15 = _kitti_mix_roots(root)
         kmax = kwargs.pop("kitti_max_disp", None)
         parts = [load_kitti(r, y, split, max_disp=kmax, **kwargs) for r, y in ((r12, 2012), (r15, 2015))]
@@ -96,9 +97,9 @@ def build_dataset(
         raw = [p.with_format(None).select_columns(common) for p in parts]
         mixed = datasets.concatenate_datasets(raw)
         return mixed.with_transform(StereoDecoder("kitti", kmax, True, transform))
-    if key == "middlebury":
+    if spec.layout == "middlebury":
         mmax = kwargs.pop("middlebury_max_disp", None)
         return load_middlebury(root, split, max_disp=mmax, transform=transform, **kwargs)
-    if key == "folder":
+    if spec.layout == "folder":
         return load_folder(root, split, max_disp=max_disp, transform=transform, **kwargs)
-    raise ValueError(f"unknown dataset {name!r}; expected one of {DATASET_NAMES}")
+    raise ValueError(f"dataset {spec.name!r}: no loader for layout {spec.layout!r}")  # pragma: no cover

@@ -27,7 +27,7 @@ in order). The package is split by concern:
   :mod:`~sg_stereo.inference.onnx_backend`);
 * :mod:`~sg_stereo.inference.pointcloud`: :meth:`PredictionResult.point_cloud`, PLY files
   (:func:`write_ply` / :func:`read_ply`) and Middlebury ``calib.txt`` (:func:`read_middlebury_calib`);
-* :mod:`~sg_stereo.inference.cli`: ``sg-stereo predict`` (``scripts/predict.py``).
+* ``sg-stereo predict`` (``scripts/predict.py``): :mod:`sg_stereo.commands.predict`.
 """
 
 from ..image_processing import PADDING_MODES, StereoImageProcessor

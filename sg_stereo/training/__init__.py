@@ -24,18 +24,17 @@ What one run does (:func:`train`):
    and the card after.
 
 Settings and flags: :mod:`.arguments`; logs (``output_dir/logs/train_log.jsonl``, TensorBoard if installed):
-:mod:`.run_logging`; the command line: :mod:`.cli`.
+:mod:`.run_logging`; the command line: :mod:`sg_stereo.commands.train`.
 """
 
 from .arguments import (
     AUGMENTATIONS,
     DATASETS,
+    MAIN_JOB_PRESET,
     MAIN_JOB_STEPS,
     MIXED_PRECISION,
     REPORT_TO,
     TrainingConfig,
-    build_arg_parser,
-    config_from_args,
 )
 from .checkpoints import (
     CHECKPOINT_MANIFEST_FILE,
@@ -49,7 +48,6 @@ from .checkpoints import (
     save_model_directory,
     verify_checkpoint,
 )
-from .cli import main
 from .data import EpochShuffleSampler, StereoTrainingSet, ensure_synthetic, synthetic_root, training_transform
 from .held_out import evaluate_held_out, held_out_set, held_out_split
 from .loop import train
@@ -58,11 +56,11 @@ from .run_logging import RunLogger
 from .schedules import build_scheduler, lr_lambda_factory, parse_interval
 
 __all__ = [
-    "AUGMENTATIONS", "CHECKPOINT_MANIFEST_FILE", "CHECKPOINT_STATE_FILE", "DATASETS", "MAIN_JOB_STEPS",
+    "AUGMENTATIONS", "CHECKPOINT_MANIFEST_FILE", "CHECKPOINT_STATE_FILE", "DATASETS", "MAIN_JOB_PRESET", "MAIN_JOB_STEPS",
     "MIXED_PRECISION", "REPORT_TO", "CorruptCheckpointError", "EpochShuffleSampler", "RunLogger",
-    "StereoTrainingSet", "TrainerState", "TrainingConfig", "build_arg_parser", "build_model", "build_scheduler",
-    "checkpoint_dirs", "config_from_args", "ensure_synthetic", "evaluate_held_out", "held_out_set",
-    "held_out_split", "latest_checkpoint", "lr_lambda_factory", "main", "parameter_digest", "parse_interval",
+    "StereoTrainingSet", "TrainerState", "TrainingConfig", "build_model", "build_scheduler",
+    "checkpoint_dirs", "ensure_synthetic", "evaluate_held_out", "held_out_set",
+    "held_out_split", "latest_checkpoint", "lr_lambda_factory", "parameter_digest", "parse_interval",
     "push_model_to_hub", "resumable_checkpoint", "save_model_directory", "synthetic_root", "train",
     "training_transform", "verify_checkpoint",
 ]

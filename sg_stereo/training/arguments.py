@@ -6,28 +6,30 @@ the ``--config`` YAML preset; flags given on the command line override the prese
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
 import os
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-from ..backbones import backbone_names
+from ..backbone_specs import known_backbone_names
 from ..configuration_sg import INTERPOLATION_MODES, LOSS_NAMES, SGConfig
-from ..evaluation import EVAL_DATASETS
+from ..data.registry import DatasetSpec, dataset_names, get_dataset_spec
 from .schedules import lr_lambda_factory, parse_interval
 
 #: Datasets a run can train on: every evaluation dataset but Middlebury (an evaluation set only); ``folder`` is
 #: your own left/, right/, disparity/ folders (:func:`sg_stereo.data.load_folder`).
-DATASETS = tuple(name for name in EVAL_DATASETS if name != "middlebury")
+DATASETS = dataset_names(trainable=True)
 AUGMENTATIONS = ("crop", "color", "igev")
 MIXED_PRECISION = ("no", "fp16", "bf16")
 REPORT_TO = ("auto", "jsonl", "tensorboard")
-#: Optimiser steps of the main job (no arguments; see the README for its measured time).
+#: The main job (``make train``, the README's measured run): SG-GwcNet-g on a generated synthetic set, this
+#: preset. With no arguments ``scripts/train.py`` runs the package defaults instead (SG-MSNet2D on the same
+#: data, ``configs/synthetic_sg_msnet2d.yaml``).
+MAIN_JOB_PRESET = "configs/synthetic_sg_gwcnet-g.yaml"
+#: Optimiser steps when neither ``max_steps`` nor ``epochs`` is set: the main job's budget, and the defaults'.
 MAIN_JOB_STEPS = 400
 
 
@@ -41,7 +43,7 @@ class TrainingConfig:
     (underscores or dashes) and a key of the ``--config`` YAML file."""
 
     # ---------------------------------------------------------------- model
-    backbone: str = field(default="msnet2d", metadata=_help(f"stereo network: {', '.join(backbone_names())}"))
+    backbone: str = field(default="msnet2d", metadata=_help(f"stereo network: {', '.join(known_backbone_names())}"))
     max_disp: Optional[int] = field(default=None, metadata=_help(
         "disparity range [0, max_disp) of the model (multiple of 16); default 192, or synthetic_max_disp for --dataset synthetic"))
     d_ext: int = field(default=16, metadata=_help("SG range extension in pixels on both sides (0 with trilinear = official network)"))
@@ -108,7 +110,7 @@ class TrainingConfig:
         "constant | multistep:M:LR,... | onecycle[:PCT] | cosine[:WARMUP]; milestones in steps or Nep (epochs)"))
     max_grad_norm: Optional[float] = field(default=None, metadata=_help("clip the gradient norm (IGEV: 1.0)"))
     max_steps: Optional[int] = field(default=None, metadata=_help(
-        f"optimiser steps to train (overrides epochs; neither set: {MAIN_JOB_STEPS}, the main job)"))
+        f"optimiser steps to train (overrides epochs; neither set: {MAIN_JOB_STEPS}, the main job's budget)"))
     epochs: Optional[float] = field(default=None, metadata=_help("epochs to train when max_steps is not set"))
     grad_accum: int = field(default=1, metadata=_help("gradient accumulation steps"))
     mixed_precision: str = field(default="no", metadata=_help("no, fp16 or bf16"))
@@ -151,10 +153,15 @@ class TrainingConfig:
             self.model_kwargs = json.loads(self.model_kwargs) if self.model_kwargs.strip() else {}
 
     @property
+    def dataset_spec(self) -> DatasetSpec:
+        """The facts of ``dataset`` (:mod:`sg_stereo.data.registry`)."""
+        return get_dataset_spec(self.dataset)
+
+    @property
     def resolved_max_disp(self) -> int:
         if self.max_disp is not None:
             return int(self.max_disp)
-        return int(self.synthetic_max_disp) if self.dataset == "synthetic" else 192
+        return int(self.synthetic_max_disp) if self.dataset_spec.generated else 192
 
     def sg_config(self) -> SGConfig:
         """The model configuration these settings describe (raises ``ValueError`` naming a bad field)."""
@@ -204,7 +211,7 @@ class TrainingConfig:
                 raise ValueError(f"TrainingConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if not self.lr > 0:
             raise ValueError(f"TrainingConfig.lr must be > 0, got {self.lr!r}")
-        if self.dataset != "synthetic" and not self.data_root:
+        if not self.dataset_spec.generated and not self.data_root:
             raise ValueError(f"TrainingConfig.data_root is required for dataset {self.dataset!r}")
         m = self.sg_config().input_multiple
         if self.crop_size[0] % m or self.crop_size[1] % m:
@@ -241,58 +248,3 @@ class TrainingConfig:
             raise ValueError(f"{path}: expected a mapping of training options, got {type(values).__name__}")
         values.update(overrides)
         return cls.from_dict(values, source=str(path))
-
-
-# ============================================================================================
-# Command line
-# ============================================================================================
-def _none_or(convert):
-    def parse(text: str) -> Any:
-        return None if text.lower() in ("none", "null") else convert(text)
-    parse.__name__ = getattr(convert, "__name__", "value")  # argparse names the type in its error messages
-    return parse
-
-
-def build_arg_parser() -> argparse.ArgumentParser:
-    """``transformers.HfArgumentParser`` of :class:`TrainingConfig` plus ``--config FILE.yaml``.
-
-    Every flag defaults to "not given" (``argparse.SUPPRESS``) so that only the flags on the command line
-    override the YAML; ``Optional`` fields accept ``none``, ``model_kwargs`` is JSON, and every boolean has
-    its ``--no-`` form."""
-    from transformers import HfArgumentParser
-
-    from ..cli import one_line_errors
-
-    parser = HfArgumentParser(
-        TrainingConfig, prog="train.py", formatter_class=argparse.HelpFormatter,
-        description="Train an SG stereo model (sg_stereo). With no arguments: the main job, SG-MSNet2D on a "
-        "generated synthetic SceneFlow-format set. Run it under `accelerate launch` for several processes/GPUs.")
-    parser.add_argument("--config", default=argparse.SUPPRESS, help="YAML preset (keys = option names); flags override it")
-    hints = typing.get_type_hints(TrainingConfig)
-    fields = {f.name: f for f in dataclasses.fields(TrainingConfig)}
-    for f in fields.values():
-        if hints[f.name] is bool and f.default is False:  # HfArgumentParser only adds --no-X for True defaults
-            parser.add_argument(f"--no-{f.name.replace('_', '-')}", f"--no_{f.name}", dest=f.name, action="store_false",
-                                help=f"the opposite of --{f.name.replace('_', '-')}")
-    for action in parser._actions:
-        f = fields.get(action.dest)
-        if f is None:
-            continue
-        if hints[f.name] is dict:
-            action.type = json.loads
-        elif typing.get_origin(hints[f.name]) is typing.Union and action.type is not None:
-            action.type = _none_or(action.type)
-        if not action.option_strings[0].startswith("--no"):
-            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
-            action.help = f"{action.help} (default: {default})"
-        action.default = argparse.SUPPRESS
-    return one_line_errors(parser)
-
-
-def config_from_args(argv: Optional[Sequence[str]] = None) -> TrainingConfig:
-    """Parse ``argv``: the ``--config`` YAML (if any), then the flags on top. No flags: the main job."""
-    args = vars(build_arg_parser().parse_args(argv))
-    config_path = args.pop("config", None)
-    if config_path:
-        return TrainingConfig.from_yaml(config_path, **args)
-    return TrainingConfig.from_dict(args, source="command line")

@@ -134,14 +134,14 @@ def ensure_synthetic(cfg: TrainingConfig, is_main: bool = True) -> Path:
 
 def data_root(cfg: TrainingConfig) -> Any:
     """The root the loaders read (the synthetic set's folder for ``synthetic``)."""
-    return synthetic_root(cfg) if cfg.dataset == "synthetic" else dataset_root(cfg.dataset, cfg.data_root)
+    return synthetic_root(cfg) if cfg.dataset_spec.generated else dataset_root(cfg.dataset, cfg.data_root)
 
 
 def loader_options(cfg: TrainingConfig, list_file: Optional[str]) -> dict[str, Any]:
     """Options of the SceneFlow-format loaders (the same for the training and the held-out split)."""
-    if cfg.dataset not in ("synthetic", "sceneflow"):
+    if cfg.dataset_spec.layout != "sceneflow":
         return {}
-    options: dict[str, Any] = {"pass_": "finalpass" if cfg.dataset == "synthetic" else cfg.sceneflow_pass}
+    options: dict[str, Any] = {"pass_": "finalpass" if cfg.dataset_spec.generated else cfg.sceneflow_pass}
     if list_file:
         options["list_file"] = list_file
     return options
@@ -153,7 +153,7 @@ def training_transform(cfg: TrainingConfig, normalization: str):
     from ..data import ColorJitter, StereoTransform
 
     # folder: the loader knows whether the ground truth is sparse (PNG disparities or masks); None defers to it
-    sparse = None if cfg.dataset == "folder" else cfg.dataset.startswith("kitti")
+    sparse = cfg.dataset_spec.sparse
     options = dict(crop_size=cfg.crop_size, normalize=normalization, sparse=sparse, seed=cfg.seed)
     if cfg.augment == "igev":
         return StereoTransform.igev(**options)

@@ -41,12 +41,9 @@ def _train(cfg: TrainingConfig) -> dict[str, Any]:
     window = LossWindow(acc.device)
     while state.step < run.total_steps:
         for batch in run.batches():
-            if cfg.warmup_loss_steps:  # the loss is read from the config at every forward
-                run.unwrapped.config.loss = cfg.warmup_loss if state.step < cfg.warmup_loss_steps else cfg.loss
-            if cfg.sigma_schedule_steps:  # so is the SG target width
-                run.unwrapped.config.sigma = sigma_at(state.step, cfg.sigma, cfg.sigma_start, cfg.sigma_schedule_steps)
             with acc.accumulate(model):
-                loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"]).loss
+                loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"],
+                             loss_settings=step_loss_settings(cfg, state.step)).loss
                 if cfg.detect_anomaly and not loss.isfinite().item():  # a host sync per step: only on request
                     raise FloatingPointError(f"non-finite training loss {loss.item()} at step {state.step}")
                 acc.backward(loss)
@@ -75,8 +72,19 @@ def _train(cfg: TrainingConfig) -> dict[str, Any]:
                 bar.update(1)
             if state.step >= run.total_steps:
                 break
-    run.unwrapped.config.loss, run.unwrapped.config.sigma = cfg.loss, cfg.sigma  # the saved model keeps its own
     return finish(run, window, bar)
+
+
+def step_loss_settings(cfg: TrainingConfig, step: int) -> dict[str, Any] | None:
+    """The loss fields of optimiser step ``step`` (0-based) where they differ from the model's own: the
+    warm-up loss for the first ``warmup_loss_steps``, the scheduled sigma for the first
+    ``sigma_schedule_steps``. Passed to the forward; the model's config keeps the run's final loss and sigma."""
+    settings: dict[str, Any] = {}
+    if cfg.warmup_loss_steps and step < cfg.warmup_loss_steps:
+        settings["loss"] = cfg.warmup_loss
+    if cfg.sigma_schedule_steps:
+        settings["sigma"] = sigma_at(step, cfg.sigma, cfg.sigma_start, cfg.sigma_schedule_steps)
+    return settings or None
 
 
 def _progress_bar(run: Run):
@@ -109,7 +117,6 @@ def finish(run: Run, window: LossWindow, bar) -> dict[str, Any]:
     cfg, acc, state = run.cfg, run.accelerator, run.state
     if bar is not None:
         bar.close()
-    run.unwrapped.config.loss = cfg.loss  # after a warm-up loss: the model keeps (and saves) its own loss
     state.train_seconds += time.perf_counter() - window.t0 if window.batches else 0.0
     if run.checkpoint_every and state.step % run.checkpoint_every != 0 and state.step > (run.resumed_step or 0):
         run.checkpoint()

@@ -12,6 +12,7 @@ import torch
 
 from ..configuration_sg import SGConfig
 from ..modeling_sg import SGStereoModel
+from ..pretrained import looks_like_hub_id
 from .arguments import TrainingConfig
 
 logger = logging.getLogger("sg_stereo.training")
@@ -32,7 +33,7 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
             logger.info("head_init_scale %g: rescaled %s", cfg.head_init_scale, ", ".join(names))
         return model
     path = Path(src)
-    if path.is_dir() or (not path.exists() and re.fullmatch(r"[\w.-]+/[\w.-]+", src)):
+    if path.is_dir() or looks_like_hub_id(src):
         logger.info("initialising from the save_pretrained model %s", src)
         return SGStereoModel.from_pretrained(src, config=config)
     if path.is_file():

@@ -26,8 +26,10 @@ from .schedules import build_scheduler, parse_interval
 logger = logging.getLogger("sg_stereo.training")
 
 
-@dataclass
+@dataclass(kw_only=True)
 class Run:
+    """Everything one training run holds, built by :func:`start_run` (keywords only)."""
+
     cfg: TrainingConfig
     accelerator: Any
     model: Any
@@ -171,7 +173,7 @@ def start_run(cfg: TrainingConfig) -> Run:
     resume_from = _resume_target(cfg, accelerator)
 
     set_seed(cfg.seed)
-    if cfg.dataset == "synthetic":
+    if cfg.dataset_spec.generated:
         if accelerator.is_main_process:
             ensure_synthetic(cfg, is_main=True)
         accelerator.wait_for_everyone()
@@ -213,9 +215,12 @@ def start_run(cfg: TrainingConfig) -> Run:
     state.num_processes = accelerator.num_processes
     resumed_step = state.step if resume_from is not None else None
     run_log = RunLogger(Path(cfg.output_dir) / "logs", accelerator.is_main_process, cfg.report_to, keep_until_step=resumed_step)
-    run = Run(cfg, accelerator, model, optimizer, loader, scheduler, state, run_log, eval_set, eval_split, total_steps,
-              batches_per_epoch, parse_interval(cfg.checkpoint_every, steps_per_epoch, "checkpoint_every"),
-              parse_interval(cfg.eval_every, steps_per_epoch, "eval_every"), resume_from, t_start, resumed_step)
+    run = Run(cfg=cfg, accelerator=accelerator, model=model, optimizer=optimizer, loader=loader, scheduler=scheduler,
+              state=state, run_log=run_log, eval_set=eval_set, eval_split=eval_split, total_steps=total_steps,
+              batches_per_epoch=batches_per_epoch,
+              checkpoint_every=parse_interval(cfg.checkpoint_every, steps_per_epoch, "checkpoint_every"),
+              eval_every=parse_interval(cfg.eval_every, steps_per_epoch, "eval_every"),
+              resume_from=resume_from, t_start=t_start, resumed_step=resumed_step)
     run_log.log({"event": "start", "step": state.step, "resumed_from": str(resume_from) if resume_from else None,
                  "num_processes": accelerator.num_processes, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch})
     return run

@@ -31,35 +31,21 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
 import sys
 from pathlib import Path
 
+from ..pretrained import looks_like_hub_id
+from .base import ArgumentParser, UsageError, command, prog
+
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}
+#: The exit status when some pairs of a folder could not be predicted (the others are written).
 EXIT_PAIRS_FAILED = 1
-EXIT_USAGE = 2
-#: ``owner/name``: tried on the Hugging Face Hub when no such local directory exists.
-HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
 
 
-class UsageError(SystemExit):
-    """An argument error: ``error: <message>`` (one line) on stderr, exit status 2."""
-
-    def __init__(self, message: str) -> None:
-        super().__init__(EXIT_USAGE)
-        self.message = " ".join(str(message).split())  # one line
-
-    def __str__(self) -> str:
-        return f"error: {self.message}"
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # argparse prints the usage and exits; we report one line
-        raise UsageError(f"{message} (see --help)")
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = _Parser(prog="sg-stereo predict", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    p = ArgumentParser(prog=prog("predict"), description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
     p.add_argument("left", help="left image, or a folder of left images")
     p.add_argument("right", help="right image, or a folder of right images (same file names)")
     p.add_argument("--model", default=None, help="a save_pretrained directory (or Hub id) of an SGStereoModel, or an exported .onnx file "
@@ -109,7 +95,7 @@ def camera_parameters(args: argparse.Namespace) -> dict:
     """The point-cloud intrinsics of ``--ply``: ``--calib`` overridden by explicit flags (cx/cy may stay None)."""
     camera = {"fx": None, "fy": None, "cx": None, "cy": None, "baseline": None, "doffs": 0.0}
     if args.calib is not None:
-        from .pointcloud import read_middlebury_calib
+        from ..inference.pointcloud import read_middlebury_calib
 
         try:
             calib = read_middlebury_calib(args.calib)
@@ -144,7 +130,7 @@ def check_model(model: str) -> None:
             raise UsageError(f"--model {model}: not a save_pretrained directory (it has no config.json)")
     elif path.exists():
         raise UsageError(f"--model {model}: not a directory")
-    elif not HUB_ID.fullmatch(model) or path.parent.is_dir():  # "outputs/run" with ./outputs: a local path
+    elif not looks_like_hub_id(model):  # "outputs/run" with ./outputs: a local path
         raise UsageError(f"--model {model}: directory does not exist")
 
 
@@ -296,7 +282,7 @@ def predict_pairs(predictor, pairs, args, out: Path, folder: bool) -> list[tuple
 
 
 def run_predict(argv=None) -> int:
-    """Run the command line; argument errors raise :class:`UsageError` (a ``SystemExit``)."""
+    """Run the command line; argument errors raise :class:`UsageError`."""
     args = parse_args(argv)
     pairs = list_pairs(Path(args.left), Path(args.right))
     if args.model is None:  # the shipped default model
@@ -323,15 +309,8 @@ def run_predict(argv=None) -> int:
     return EXIT_PAIRS_FAILED
 
 
+@command
 def main(argv=None) -> int:
-    """``sg-stereo predict``: :func:`run_predict`, a :class:`UsageError` becoming its one ``error:`` line on
-    stderr and exit status 2."""
-    try:
-        return run_predict(argv)
-    except UsageError as exc:
-        print(exc, file=sys.stderr)
-        return EXIT_USAGE
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    """``sg-stereo predict``: :func:`run_predict`; a :class:`UsageError` becomes its one ``error:`` line on stderr
+    and exit status 2."""
+    return run_predict(argv)
