@@ -33,12 +33,14 @@ class _RegisterAfterImport(importlib.abc.MetaPathFinder):
     """Finds nothing itself: for a watched module it takes the spec the other finders give and runs the
     registration right after the module has executed."""
 
+    sg_stereo_hook = True  # marks every copy (a re-imported sg_stereo makes a new class): they skip each other
+
     def find_spec(self, fullname: str, path=None, target=None):
         if fullname not in WATCHED:
             return None
         spec = None
         for finder in sys.meta_path:
-            if finder is self or not hasattr(finder, "find_spec"):
+            if getattr(finder, "sg_stereo_hook", False) or not hasattr(finder, "find_spec"):
                 continue
             spec = finder.find_spec(fullname, path, target)
             if spec is not None:
@@ -61,7 +63,10 @@ class _RegisteringLoader(importlib.abc.Loader):
         importlib.import_module(self.then_import)
 
     def __getattr__(self, name: str):  # get_source, is_package, ... of the real loader
-        return getattr(self.loader, name)
+        loader = self.__dict__.get("loader")
+        if loader is None:  # a copy being built
+            raise AttributeError(name)
+        return getattr(loader, name)
 
 
 def install() -> None:
@@ -69,5 +74,5 @@ def install() -> None:
     for watched, ours in WATCHED.items():
         if watched in sys.modules:
             importlib.import_module(ours)
-    if not any(isinstance(finder, _RegisterAfterImport) for finder in sys.meta_path):
+    if not any(getattr(finder, "sg_stereo_hook", False) for finder in sys.meta_path):
         sys.meta_path.insert(0, _RegisterAfterImport())

@@ -10,7 +10,8 @@ The five official backbones are declared below. A further backbone either adds i
 module that holds its model class, imported when a model is built), or declares the facts as class
 attributes of its model class, from which :func:`~sg_stereo.backbones.register_backbone` makes and registers
 the spec when the class is defined (``tests/test_registry.py`` does that with a sixth backbone). This module
-imports nothing, neither the package nor torch.
+imports neither the package nor torch at import time (a name without a spec makes :func:`get_spec` run the
+backbone discovery of :mod:`sg_stereo.backbones`).
 """
 
 from __future__ import annotations
@@ -101,7 +102,15 @@ def known_backbone_names() -> tuple[str, ...]:
 
 
 def get_spec(name: object) -> BackboneSpec:
-    """The spec of backbone ``name``; ``ValueError`` listing the choices otherwise."""
+    """The spec of backbone ``name``; ``ValueError`` listing the choices otherwise.
+
+    A name without a spec may be a backbone file of ``sg_stereo/backbones/`` that declares its facts on its
+    model class (the README's "Adding a backbone"): only then are the backbone modules imported, once, so
+    that they register (for the official five nothing is imported)."""
+    if isinstance(name, str) and name not in BACKBONE_SPECS:
+        import importlib
+
+        importlib.import_module("sg_stereo.backbones").backbone_names()  # runs the discovery, registering specs
     if isinstance(name, str) and name in BACKBONE_SPECS:
         return BACKBONE_SPECS[name]
     raise ValueError(f"SGConfig.backbone must be one of {list(BACKBONE_SPECS)}, got {name!r}")

@@ -109,8 +109,9 @@ class SGStereoModel(SGPreTrainedModel):
 
     ``SGStereoModel(config)`` builds the registered model class of ``config.backbone`` (e.g.
     :class:`~sg_stereo.backbones.gwcnet.GwcNetGModel`), so ``isinstance(model, SGStereoModel)`` holds
-    for all of them. Each subclass declares its backbone's facts as class attributes (see
-    :mod:`sg_stereo.backbones`) and its network as ``network_class``, built as ``self.backbone``.
+    for all of them. Each subclass carries its backbone's facts as class attributes, set from its spec
+    (:mod:`sg_stereo.backbone_specs`) by :func:`~sg_stereo.backbones.register_backbone`, and its network as
+    ``network_class``, built as ``self.backbone``.
 
     ``forward(left, right, disparity=None, valid=None, loss_settings=None)``: ``left``/``right``
     ``[B, 3, H, W]`` float images normalised as the backbone expects (``config.normalization``), H and W

@@ -262,10 +262,12 @@ class LossSettings:
         self._overrides = dict(overrides)
 
     def __getattr__(self, name: str):
-        overrides = self.__dict__.get("_overrides", {})
+        overrides, config = self.__dict__.get("_overrides"), self.__dict__.get("_config")
+        if overrides is None or config is None:  # not set up yet (copy, pickle)
+            raise AttributeError(name)
         if name in overrides:
             return overrides[name]
-        return getattr(self.__dict__["_config"], name)
+        return getattr(config, name)
 
     def __repr__(self) -> str:
         return f"LossSettings({self._config.backbone!r}, {self._overrides})"

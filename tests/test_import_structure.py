@@ -15,9 +15,11 @@ PACKAGE = REPO / "sg_stereo"
 
 #: One fresh interpreter, step by step: what each import loads.
 FRESH_PROCESS = r"""
-import sys
+import importlib, sys
 import sg_stereo
 assert "torch" not in sys.modules and "transformers" not in sys.modules, "import sg_stereo loaded torch/transformers"
+importlib.reload(sg_stereo._transformers_hooks).install()  # a second copy of the hook module: one finder stays
+assert sum(getattr(f, "sg_stereo_hook", False) for f in sys.meta_path) == 1
 import sg_stereo.configuration_sg as c
 c.SGConfig(backbone="igev")
 networks = [m for m in sys.modules if m.startswith("sg_stereo.backbones") or m == "sg_stereo.modeling_sg"]
@@ -32,6 +34,7 @@ from transformers.pipelines import PIPELINE_REGISTRY
 assert "stereo-matching" in PIPELINE_REGISTRY.get_supported_tasks()
 import sg_stereo.sampling_gaussian as module_name
 assert callable(sg_stereo.sampling_gaussian) and sg_stereo.sampling_gaussian.__module__ == "sg_stereo.sampling_gaussian"
+assert sg_stereo.optimization.optimize_for_inference and sg_stereo.evaluation.evaluate  # submodules as attributes
 print("ok")
 """
 

@@ -1,5 +1,5 @@
-"""The backbone registry: every fact about a backbone lives on its model class, and a sixth backbone is one
-file (here: one class in this test) that registers itself."""
+"""The backbone registry: every fact about a backbone lives in its spec (sg_stereo/backbone_specs.py), which
+its model class carries, and a sixth backbone is one file (here: one class in this test) that registers itself."""
 
 from __future__ import annotations
 
@@ -99,7 +99,10 @@ def tiny_backbone():
         network_class = TinyNet
 
     yield TinyModel
+    from sg_stereo.backbone_specs import BACKBONE_SPECS
+
     _REGISTRY.pop("tiny-test")
+    BACKBONE_SPECS.pop("tiny-test")
 
 
 def test_a_sixth_backbone_is_one_class(tiny_backbone, tmp_path):
@@ -125,3 +128,65 @@ def test_a_sixth_backbone_is_one_class(tiny_backbone, tmp_path):
     assert "Tiny test network" in str(render_model_card(config, model_name="tiny"))
     with pytest.raises(ValueError, match="already registered"):
         register_backbone(type("Other", (SGStereoModel,), {"backbone_name": "tiny-test"}))
+
+
+TINY_FILE = '''
+from torch import nn
+
+from sg_stereo.backbones import BackboneOutput, register_backbone
+from sg_stereo.modeling_sg import SGStereoModel
+
+
+class FileNet(nn.Module):
+    def __init__(self, config):
+        super().__init__()
+        self.head = nn.Conv2d(3, config.num_bins, 4, stride=4)
+
+    def forward(self, left, right):
+        return BackboneOutput(logits=(self.head(left - right),))
+
+
+@register_backbone
+class FileModel(SGStereoModel):
+    backbone_name = "tiny-file"
+    title = "A backbone file with no spec"
+    official_head_weights = (1.0,)
+    input_multiple = 8
+    network_class = FileNet
+'''
+
+
+def test_a_backbone_file_without_a_spec_is_found_by_the_config(tmp_path, monkeypatch):
+    """The README's recipe: one new file in sg_stereo/backbones/ whose model class declares the facts. A
+    config of that name finds it (the discovery runs for a name without a spec) and reads its facts."""
+    import sys
+
+    import sg_stereo.backbones as backbones
+    from sg_stereo.backbone_specs import BACKBONE_SPECS
+
+    (tmp_path / "tiny_file_backbone.py").write_text(TINY_FILE)
+    monkeypatch.setattr(backbones, "__path__", [*backbones.__path__, str(tmp_path)])
+    monkeypatch.setattr(backbones, "_DISCOVERED", False)
+    try:
+        config = SGConfig(backbone="tiny-file", max_disp=32, d_ext=0)
+        assert config.input_multiple == 8 and config.head_weights == [1.0]
+        assert type(SGStereoModel(config)).__name__ == "FileModel"
+    finally:
+        _REGISTRY.pop("tiny-file", None)
+        BACKBONE_SPECS.pop("tiny-file", None)
+        sys.modules.pop("sg_stereo.backbones.tiny_file_backbone", None)
+    with pytest.raises(ValueError, match="SGConfig.backbone must be one of"):
+        SGConfig(backbone="tiny-file")  # discovered once per process; gone with its spec
+
+
+def test_an_independent_heads_subclass_without_a_spec_inherits_the_head_facts():
+    from sg_stereo.backbone_specs import BACKBONE_SPECS
+    from sg_stereo.backbones.layers import IndependentHeadsModel
+
+    try:
+        cls = register_backbone(type("FourHeads", (IndependentHeadsModel,), {"backbone_name": "four-heads-test"}))
+        assert BACKBONE_SPECS["four-heads-test"].official_head_weights == (0.5, 0.5, 0.7, 1.0)
+        assert cls.training_only_modules == ("classif0", "classif1", "classif2")
+    finally:
+        _REGISTRY.pop("four-heads-test", None)
+        BACKBONE_SPECS.pop("four-heads-test", None)

@@ -156,6 +156,16 @@ def test_a_model_saved_mid_schedule_keeps_the_final_loss_and_sigma(tmp_path, sma
     cfg = tiny(tmp_path / "mid", small_set, loss="sg", warmup_loss="smooth_l1", warmup_loss_steps=3, sigma_start=4.0,
                sigma_schedule_steps=4, max_steps=4, eval_every="1", eval_max_pairs=1)
     assert step_loss_settings(cfg, 0) == {"loss": "smooth_l1", "sigma": 4.0}
+    import copy
+    import pickle
+
+    from sg_stereo.sampling_gaussian import LossSettings
+
+    view = LossSettings(SGConfig(backbone="gwcnet-g"), **step_loss_settings(cfg, 0))
+    for twin in (copy.copy(view), copy.deepcopy(view), pickle.loads(pickle.dumps(view))):
+        assert (twin.loss, twin.sigma, twin.d_ext) == ("smooth_l1", 4.0, 16)
+    with pytest.raises(ValueError, match="not loss fields"):
+        LossSettings(SGConfig(), d_ext=0)
     assert step_loss_settings(cfg, 3) == {"sigma": pytest.approx(4.0 * (0.5 / 4.0) ** 0.75)}
     train(cfg)
     assert [row[0] for row in saved] == [1, 2, 3, 4]  # three mid-run writes, then the final one

@@ -108,5 +108,8 @@ class IndependentHeadsNetwork(nn.Module):
 
 class IndependentHeadsModel(SGStereoModel):
     """Base of the GwcNet-g / MSNet models: four heads ``classif0..3`` (see :func:`independent_heads`)
-    weighted 0.5 / 0.5 / 0.7 / 1.0, of which ``classif0..2`` run in training only (their specs,
-    ``sg_stereo/backbone_specs.py``, say so)."""
+    weighted 0.5 / 0.5 / 0.7 / 1.0, of which ``classif0..2`` run in training only. The official three take
+    these facts from their specs (``sg_stereo/backbone_specs.py``); a subclass without a spec inherits them."""
+
+    official_head_weights = (0.5, 0.5, 0.7, 1.0)
+    training_only_modules = ("classif0", "classif1", "classif2")

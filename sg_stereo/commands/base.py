@@ -65,5 +65,9 @@ def one_line_errors(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def prog(command: str) -> str:
-    """The program name in usage lines: ``sg-stereo COMMAND`` under the console script, else the script's name."""
-    return f"sg-stereo {command}" if os.path.basename(sys.argv[0]).startswith("sg-stereo") else os.path.basename(sys.argv[0])
+    """The program name in usage lines: a script's own name under ``python scripts/X.py``, else
+    ``sg-stereo COMMAND`` (the console script, ``python -m sg_stereo.cli``, a call from Python)."""
+    name = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    script = name.endswith(".py") and name not in ("cli.py", "__main__.py") and os.path.basename(
+        os.path.dirname(os.path.abspath(sys.argv[0]))) == "scripts"
+    return name if script else f"sg-stereo {command}"

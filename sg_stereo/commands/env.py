@@ -69,7 +69,7 @@ def format_environment(env: dict) -> str:
         f"{'cpu':<16}{env['cpu']} ({env['cpu_cores']} logical cores)",
         f"{'torch threads':<16}{env['torch_threads']}",
         f"{'cpu capability':<16}{env['cpu_capability']} (mkldnn {'on' if env['mkldnn'] else 'off'})",
-        f"{'bf16 on cpu':<16}" + (f"fast (native: {', '.join(env['bf16_cpu_flags']) or env['cpu_capability']})" if fast else
+        f"{'bf16 on cpu':<16}" + (f"fast (native: {', '.join(env['bf16_cpu_flags'])})" if fast else
                                   "slow (no avx512_bf16 / amx_bf16: emulated, about 20x slower than float32; use float32)"),
         f"{'cuda':<16}" + (f"available: {', '.join(env['cuda_devices'])} (CUDA {env['cuda_version']})"
                            if env["cuda_available"] else "not available"),

@@ -48,7 +48,7 @@ class DatasetSpec:
     sparse: Optional[bool] = False
     trainable: bool = True
     generated: bool = False
-    eval_options: Mapping[str, Any] = field(default_factory=dict)
+    eval_options: Mapping[str, Any] = field(default_factory=dict, hash=False)
     multi_root: bool = False
     aliases: tuple[str, ...] = ()
 

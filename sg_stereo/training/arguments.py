@@ -1,4 +1,5 @@
-"""The settings of a training run (:class:`TrainingConfig`) and its command line (``HfArgumentParser``).
+"""The settings of a training run (:class:`TrainingConfig`); their command line (``HfArgumentParser``) is
+:mod:`sg_stereo.commands.train`.
 
 Every field is a ``--flag`` of ``scripts/train.py`` (``--d-ext`` and ``--d_ext`` both work) and a key of
 the ``--config`` YAML preset; flags given on the command line override the preset's values.
