@@ -43,6 +43,33 @@ def _integer(field: str, value: Any) -> int:
     return int(value)
 
 
+#: The loss fields: what a training step may set for itself (:class:`sg_stereo.sampling_gaussian.LossSettings`).
+LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target")
+
+
+def check_loss_fields(**fields: Any) -> dict[str, Any]:
+    """The given loss fields (any of :data:`LOSS_FIELDS`), checked and normalised; ``ValueError`` naming the
+    field otherwise. The one statement of these rules: :meth:`SGConfig.validate` and a training step's
+    :class:`~sg_stereo.sampling_gaussian.LossSettings` both use it."""
+    unknown = sorted(set(fields) - set(LOSS_FIELDS))
+    if unknown:
+        raise ValueError(f"{unknown} are not loss fields; the loss fields are {list(LOSS_FIELDS)}")
+    out: dict[str, Any] = {}
+    for name, value in fields.items():
+        if name == "loss":
+            out[name] = _choice("loss", value, LOSS_NAMES)
+        elif name == "sg_target":
+            out[name] = _choice("sg_target", value, SG_TARGET_MODES)
+        else:
+            number = _number(name, value)
+            if name == "sg_lambda" and number < 0:
+                raise ValueError(f"SGConfig.sg_lambda must be >= 0, got {value!r}")
+            if name != "sg_lambda" and not number > 0:
+                raise ValueError(f"SGConfig.{name} must be > 0, got {value!r}")
+            out[name] = number
+    return out
+
+
 class SGConfig(PretrainedConfig):
     r"""Configuration of an :class:`~sg_stereo.SGStereoModel`.
 
@@ -163,18 +190,11 @@ class SGConfig(PretrainedConfig):
                 f"quarter-resolution bins; backbone {self.backbone!r} needs a multiple of {multiple} "
                 f"(its encoder-decoder halves the bin axis {multiple.bit_length() - 1} times): change max_disp or d_ext"
             )
-        self.sigma = _number("sigma", self.sigma)
-        if not self.sigma > 0:
-            raise ValueError(f"SGConfig.sigma must be > 0, got {self.sigma!r}")
-        self.sg_lambda = _number("sg_lambda", self.sg_lambda)
-        if self.sg_lambda < 0:
-            raise ValueError(f"SGConfig.sg_lambda must be >= 0, got {self.sg_lambda!r}")
         self.interpolation = _choice("interpolation", self.interpolation, INTERPOLATION_MODES)
-        self.loss = _choice("loss", self.loss, LOSS_NAMES)
-        self.sg_target = _choice("sg_target", getattr(self, "sg_target", "sampled"), SG_TARGET_MODES)
-        self.laplace_b = _number("laplace_b", self.laplace_b)
-        if not self.laplace_b > 0:
-            raise ValueError(f"SGConfig.laplace_b must be > 0, got {self.laplace_b!r}")
+        checked = check_loss_fields(loss=self.loss, sigma=self.sigma, sg_lambda=self.sg_lambda,
+                                    laplace_b=self.laplace_b, sg_target=getattr(self, "sg_target", "sampled"))
+        for name, value in checked.items():
+            setattr(self, name, value)
         weights = facts.official_head_weights if self.head_weights is None else self.head_weights
         if isinstance(weights, (str, bytes)) or not hasattr(weights, "__len__"):
             raise ValueError(f"SGConfig.head_weights must be a list of numbers, got {weights!r}")

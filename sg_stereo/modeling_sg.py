@@ -118,7 +118,7 @@ class SGStereoModel(SGPreTrainedModel):
     multiples of ``config.input_multiple``. With ``disparity`` ``[B, H, W]`` (pixels) the configured loss is
     computed over every training head with ``config.head_weights``; ``loss_settings`` (e.g.
     ``{"loss": "smooth_l1"}`` or ``{"sigma": 2.0}``, the fields of
-    :data:`~sg_stereo.sampling_gaussian.LOSS_FIELDS`) replaces the config's loss fields for this call only,
+    :data:`~sg_stereo.configuration_sg.LOSS_FIELDS`) replaces the config's loss fields for this call only,
     as the training loop's warm-up loss and sigma schedule do: the config is never changed.
     """
 

@@ -19,6 +19,8 @@ from typing import TYPE_CHECKING
 import torch
 import torch.nn.functional as F
 
+from .configuration_sg import SG_TARGET_MODES
+
 if TYPE_CHECKING:  # pragma: no cover
     from .configuration_sg import SGConfig
     from .ops import Regression
@@ -35,7 +37,7 @@ def _safe_mu(mu: torch.Tensor) -> torch.Tensor:
     return torch.where(torch.isfinite(mu), mu, torch.zeros_like(mu))
 
 
-SG_TARGETS = ("sampled", "unbiased")
+SG_TARGETS = SG_TARGET_MODES  # the Sampling-Gaussian targets, as SGConfig.sg_target names them
 
 
 def _gaussian_logits(center: torch.Tensor, num_bins: int, sigma: float) -> torch.Tensor:
@@ -228,36 +230,21 @@ def l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = N
     return _masked_mean((pred - gt).abs(), valid)
 
 
-#: The config fields a training step may set for itself (:class:`LossSettings`).
-LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target")
-
-
 class LossSettings:
     """A model config seen through one step's own loss fields, without changing the config.
 
     The training loop's warm-up loss and sigma schedule change ``loss`` and ``sigma`` from step to step;
     the model's config (what ``save_pretrained`` writes) keeps the run's final values. Reads any config
-    attribute; ``LOSS_FIELDS`` may be replaced::
+    attribute; the fields of :data:`sg_stereo.configuration_sg.LOSS_FIELDS` may be replaced::
 
         settings = LossSettings(model.config, loss="smooth_l1", sigma=2.0)
         head_loss(settings, head, gt, mask)
     """
 
     def __init__(self, config: "SGConfig", **overrides) -> None:
-        unknown = sorted(set(overrides) - set(LOSS_FIELDS))
-        if unknown:
-            raise ValueError(f"loss settings {unknown} are not loss fields; a step may set {list(LOSS_FIELDS)}")
-        from .configuration_sg import LOSS_NAMES
+        from .configuration_sg import check_loss_fields
 
-        if "loss" in overrides and overrides["loss"] not in LOSS_NAMES:
-            raise ValueError(f"loss must be one of {list(LOSS_NAMES)}, got {overrides['loss']!r}")
-        for name in ("sigma", "laplace_b"):
-            if name in overrides and not float(overrides[name]) > 0:
-                raise ValueError(f"{name} must be > 0, got {overrides[name]!r}")
-        if "sg_lambda" in overrides and float(overrides["sg_lambda"]) < 0:
-            raise ValueError(f"sg_lambda must be >= 0, got {overrides['sg_lambda']!r}")
-        if "sg_target" in overrides and overrides["sg_target"] not in SG_TARGETS:
-            raise ValueError(f"sg_target must be one of {list(SG_TARGETS)}, got {overrides['sg_target']!r}")
+        overrides = check_loss_fields(**overrides)  # the config's own rules
         self._config = config
         self._overrides = dict(overrides)
 

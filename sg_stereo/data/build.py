@@ -88,7 +88,7 @@ def build_dataset(
         return load_sceneflow(root, sf_split, max_disp=max_disp, transform=transform, **kwargs)
     if spec.layout == "kitti":
         kmax = kwargs.pop("kitti_max_disp", None)
-        return load_kitti(root, int(spec.name[-4:]), split, max_disp=kmax, transform=transform, **kwargs)
+        return load_kitti(root, spec.year, split, max_disp=kmax, transform=transform, **kwargs)
     if spec.layout == "kitti-mix":
         r12, r15 = _kitti_mix_roots(root)
         kmax = kwargs.pop("kitti_max_disp", None)

@@ -35,6 +35,7 @@ class DatasetSpec:
         generated: written by the package itself (the synthetic set a training run generates once).
         eval_options: loader options of the evaluation (KITTI: ``mask="occ"``, the ``all`` mask).
         multi_root: its root may be two folders, ``"ROOT2012,ROOT2015"``.
+        year: the KITTI benchmark year (2012 or 2015) of a ``"kitti"`` layout.
         aliases: other spellings accepted for ``name`` (``_``/``-`` and case never matter).
     """
 
@@ -50,6 +51,7 @@ class DatasetSpec:
     generated: bool = False
     eval_options: Mapping[str, Any] = field(default_factory=dict, hash=False)
     multi_root: bool = False
+    year: Optional[int] = None
     aliases: tuple[str, ...] = ()
 
 
@@ -62,9 +64,9 @@ DATASET_SPECS: dict[str, DatasetSpec] = {spec.name: spec for spec in (
     DatasetSpec("sceneflow", "SceneFlow (FlyingThings3D, Monkaa, Driving)", "sceneflow", "sceneflow", ("train", "test"),
                 "test", bounded=True),
     DatasetSpec("kitti2012", "KITTI 2012 stereo", "kitti-2012", "kitti", _KITTI_SPLITS, "val", sparse=True,
-                eval_options={"mask": "occ"}, aliases=("kitti12",)),
+                eval_options={"mask": "occ"}, year=2012, aliases=("kitti12",)),
     DatasetSpec("kitti2015", "KITTI 2015 stereo", "kitti-2015", "kitti", _KITTI_SPLITS, "val", sparse=True,
-                eval_options={"mask": "occ"}, aliases=("kitti15",)),
+                eval_options={"mask": "occ"}, year=2015, aliases=("kitti15",)),
     DatasetSpec("kitti-mix", "KITTI 2012 + 2015 stereo", "kitti-2012-2015", "kitti-mix", _KITTI_SPLITS, "val",
                 sparse=True, eval_options={"mask": "occ"}, multi_root=True, aliases=("kitti",)),
     DatasetSpec("middlebury", "Middlebury 2014 stereo (MiddEval3)", "middlebury-2014", "middlebury", ("train", "test"),
