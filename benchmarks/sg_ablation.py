@@ -66,7 +66,7 @@ ABLATIONS = {
     "trilinear": {"interpolation": "trilinear"},
     "ce": {"loss": "ce"},
     "laplacian-ce": {"loss": "laplacian_ce"},
-    "unbiased target": {"model_kwargs": {"sg_target": "unbiased"}},
+    "unbiased target": {"sg_target": "unbiased"},
 }
 
 

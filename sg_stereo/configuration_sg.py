@@ -7,7 +7,11 @@ bins, the cost volume has ``D / 4`` bins at 1/4 resolution; quarter bin ``i`` is
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+import inspect
+import re
+import typing
+from dataclasses import dataclass
+from typing import Any, Optional, Sequence
 
 from transformers import AutoConfig, PretrainedConfig
 
@@ -109,10 +113,14 @@ class SGConfig(PretrainedConfig):
         head_weights (`list[float]`, *optional*):
             Loss weight of every training head in the official order. Defaults to the backbone model's
             ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
-        min_valid_disp (`float`, defaults to 0.0), max_valid_disp (`float`, *optional*):
-            Training pixels are valid when `min_valid_disp < gt < max_valid_disp` (default `max_disp`).
-        train_iters (`int`, defaults to 22), valid_iters (`int`, defaults to 32):
-            IGEV's GRU iterations in training and in evaluation (the paper times 16).
+        min_valid_disp (`float`, defaults to 0.0):
+            Training pixels are valid when `min_valid_disp < gt < max_valid_disp`.
+        max_valid_disp (`float`, *optional*):
+            The upper end of the valid training disparities; defaults to `max_disp`.
+        train_iters (`int`, defaults to 22):
+            IGEV's GRU iterations in training.
+        valid_iters (`int`, defaults to 32):
+            IGEV's GRU iterations in evaluation and inference (the paper times 16).
         igev_gamma (`float`, defaults to 0.9):
             IGEV's sequence-loss decay.
         igev_freeze_bn (`bool`, defaults to `True`):
@@ -256,6 +264,49 @@ class SGConfig(PretrainedConfig):
     def is_official(self) -> bool:
         """Whether this configuration is the official network (no range extension, trilinear)."""
         return self.d_ext == 0 and self.interpolation == "trilinear"
+
+
+@dataclass(frozen=True)
+class ConfigField:
+    """One argument of :class:`SGConfig`: its name, type, default and help text."""
+
+    name: str
+    type: Any
+    default: Any
+    help: str
+
+
+def config_fields() -> tuple[ConfigField, ...]:
+    """Every argument of :class:`SGConfig`, in signature order: the default from ``__init__``'s signature, the
+    type from its annotation (``Sequence[float]`` read as ``list[float]``) and the help from the class docstring's
+    ``Args:`` entry. The one statement of each default and help text; the training command's model arguments
+    (:class:`sg_stereo.training.arguments.ModelArguments`) are derived from it."""
+    helps: dict[str, str] = {}
+    name = None
+    for line in (SGConfig.__doc__ or "").split("Args:", 1)[-1].splitlines():
+        head = re.match(r"^ {8}(\w+) \(`", line)
+        if head:
+            name = head.group(1)
+            helps[name] = ""
+        elif name and line.startswith(" " * 12):
+            helps[name] = f"{helps[name]} {line.strip()}".strip()
+    hints = typing.get_type_hints(SGConfig.__init__)
+    out = []
+    for param in inspect.signature(SGConfig.__init__).parameters.values():
+        if param.name in ("self", "kwargs"):
+            continue
+        if param.name not in helps:
+            raise RuntimeError(f"SGConfig's docstring has no Args entry for {param.name!r}")
+        kind = hints[param.name]
+        args = [a for a in typing.get_args(kind) if a is not type(None)]
+        optional = len(args) < len(typing.get_args(kind))
+        if optional:
+            kind = args[0]
+        if typing.get_origin(kind) in (list, Sequence, typing.get_origin(Sequence[float])):
+            kind = list[typing.get_args(kind)[0]]
+        out.append(ConfigField(param.name, Optional[kind] if optional else kind, param.default,
+                               re.sub(r":\w+:", "", helps[param.name]).replace("`", "")))
+    return tuple(out)
 
 
 AutoConfig.register("sg-stereo", SGConfig, exist_ok=True)

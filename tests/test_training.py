@@ -86,7 +86,7 @@ BACKBONE_RUNS = {
     "gwcnet-g": ("fixed", (64, 128), 1, 3, {}),
     "msnet3d": ("fixed", (64, 128), 1, 3, {}),
     # IGEV: 2 GRU iterations; its official lr 2e-4 and gradient clipping (at 1e-3 the GRU loss oscillates)
-    "igev": ("fixed", (64, 128), 1, 3, {"model_kwargs": {"train_iters": 2, "valid_iters": 2}, "lr": 2e-4, "max_grad_norm": 1.0}),
+    "igev": ("fixed", (64, 128), 1, 3, {"train_iters": 2, "valid_iters": 2, "lr": 2e-4, "max_grad_norm": 1.0}),
     # PSMNet's SPP branch pools 64x64 windows at 1/4 resolution: 256x256 inputs, batch 2 (BatchNorm needs
     # more than one value per channel), two steps only (it is the slowest network on a CPU).
     "psmnet": ("large", (256, 256), 2, 2, {}),

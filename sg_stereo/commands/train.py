@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import typing
 from typing import TYPE_CHECKING, Any, Optional, Sequence
@@ -25,34 +24,39 @@ def _none_or(convert):
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    """``transformers.HfArgumentParser`` of :class:`TrainingConfig` plus ``--config FILE.yaml``.
+    """``transformers.HfArgumentParser((ModelArguments, DataArguments, TrainingArguments))`` plus
+    ``--config FILE.yaml``; ``--help`` lists the three groups.
 
     Every flag defaults to "not given" (``argparse.SUPPRESS``) so that only the flags on the command line
-    override the YAML; ``Optional`` fields accept ``none``, ``model_kwargs`` is JSON, and every boolean has
-    its ``--no-`` form."""
+    override the YAML; ``Optional`` fields accept ``none``, and every boolean has its ``--no-`` form."""
     from transformers import HfArgumentParser
 
-    from ..training.arguments import MAIN_JOB_PRESET, TrainingConfig
+    from ..training.arguments import GROUPS, MAIN_JOB_PRESET
 
+    classes = [cls for _, cls in GROUPS]
     parser = HfArgumentParser(
-        TrainingConfig, prog=prog("train"), formatter_class=argparse.HelpFormatter,
+        classes, prog=prog("train"), formatter_class=argparse.HelpFormatter,
         description="Train an SG stereo model (sg_stereo). With no arguments: SG-MSNet2D on a generated synthetic "
         f"SceneFlow-format set (the package defaults); the main job, `make train`, is --config {MAIN_JOB_PRESET}. "
         "Run it under `accelerate launch` for several processes/GPUs.")
     parser.add_argument("--config", default=argparse.SUPPRESS, help="YAML preset (keys = option names); flags override it")
-    hints = typing.get_type_hints(TrainingConfig)
-    fields = {f.name: f for f in dataclasses.fields(TrainingConfig)}
-    for f in fields.values():
-        if hints[f.name] is bool and f.default is False:  # HfArgumentParser only adds --no-X for True defaults
-            parser.add_argument(f"--no-{f.name.replace('_', '-')}", f"--no_{f.name}", dest=f.name, action="store_false",
-                                help=f"the opposite of --{f.name.replace('_', '-')}")
+    # older command lines: SGConfig fields as one JSON mapping (each is its own flag now)
+    parser.add_argument("--model-kwargs", "--model_kwargs", dest="model_kwargs", default=argparse.SUPPRESS,
+                        help=argparse.SUPPRESS)
+    hints = {name: kind for cls in classes for name, kind in typing.get_type_hints(cls).items()}
+    fields = {f.name: f for cls in classes for f in dataclasses.fields(cls)}
+    groups = {g.title: g for g in parser._action_groups}
+    for cls in classes:
+        for f in dataclasses.fields(cls):
+            if hints[f.name] is bool and f.default is False:  # HfArgumentParser only adds --no-X for True defaults
+                groups[cls._argument_group_name].add_argument(
+                    f"--no-{f.name.replace('_', '-')}", f"--no_{f.name}", dest=f.name, action="store_false",
+                    help=f"the opposite of --{f.name.replace('_', '-')}")
     for action in parser._actions:
         f = fields.get(action.dest)
         if f is None:
             continue
-        if hints[f.name] is dict:
-            action.type = json.loads
-        elif typing.get_origin(hints[f.name]) is typing.Union and action.type is not None:
+        if typing.get_origin(hints[f.name]) is typing.Union and action.type is not None and action.nargs is None:
             action.type = _none_or(action.type)
         if not action.option_strings[0].startswith("--no"):
             default = f.default_factory() if f.default is dataclasses.MISSING else f.default

@@ -23,7 +23,8 @@ What one run does (:func:`train`):
    ``training_config.json`` and ``eval_results.json``; with ``push_to_hub`` the weights are pushed first
    and the card after.
 
-Settings and flags: :mod:`.arguments`; logs (``output_dir/logs/train_log.jsonl``, TensorBoard if installed):
+Settings and flags: :mod:`.arguments` (``ModelArguments``, derived from ``SGConfig``; ``DataArguments``;
+``TrainingArguments``; ``TrainingConfig`` holds one of each); logs (``output_dir/logs/train_log.jsonl``, TensorBoard if installed):
 :mod:`.run_logging`; the command line: :mod:`sg_stereo.commands.train`.
 """
 
@@ -34,6 +35,9 @@ from .arguments import (
     MAIN_JOB_STEPS,
     MIXED_PRECISION,
     REPORT_TO,
+    DataArguments,
+    ModelArguments,
+    TrainingArguments,
     TrainingConfig,
 )
 from .checkpoints import (
@@ -57,8 +61,8 @@ from .schedules import build_scheduler, lr_lambda_factory, parse_interval
 
 __all__ = [
     "AUGMENTATIONS", "CHECKPOINT_MANIFEST_FILE", "CHECKPOINT_STATE_FILE", "DATASETS", "MAIN_JOB_PRESET", "MAIN_JOB_STEPS",
-    "MIXED_PRECISION", "REPORT_TO", "CorruptCheckpointError", "EpochShuffleSampler", "RunLogger",
-    "StereoTrainingSet", "TrainerState", "TrainingConfig", "build_model", "build_scheduler",
+    "MIXED_PRECISION", "REPORT_TO", "CorruptCheckpointError", "DataArguments", "EpochShuffleSampler", "ModelArguments", "RunLogger",
+    "StereoTrainingSet", "TrainerState", "TrainingArguments", "TrainingConfig", "build_model", "build_scheduler",
     "checkpoint_dirs", "ensure_synthetic", "evaluate_held_out", "held_out_set",
     "held_out_split", "latest_checkpoint", "lr_lambda_factory", "parameter_digest", "parse_interval",
     "push_model_to_hub", "resumable_checkpoint", "save_model_directory", "synthetic_root", "train",

@@ -1,8 +1,17 @@
-"""The settings of a training run (:class:`TrainingConfig`); their command line (``HfArgumentParser``) is
-:mod:`sg_stereo.commands.train`.
+"""The settings of a training run, in three groups as transformers' example scripts keep theirs, parsed by
+``HfArgumentParser((ModelArguments, DataArguments, TrainingArguments))`` (:mod:`sg_stereo.commands.train`):
 
-Every field is a ``--flag`` of ``scripts/train.py`` (``--d-ext`` and ``--d_ext`` both work) and a key of
-the ``--config`` YAML preset; flags given on the command line override the preset's values.
+* :class:`ModelArguments`: every :class:`~sg_stereo.SGConfig` argument, *derived* from it
+  (:func:`sg_stereo.configuration_sg.config_fields`: one default and one help text, stated once, in the
+  config), then the run's model-side options (initial weights, classifier rescaling, warm-up loss, sigma
+  schedule);
+* :class:`DataArguments`: the dataset, its generation when synthetic, crops, augmentation and batching;
+* :class:`TrainingArguments`: the optimiser, the schedule, the budget and the output folder.
+
+:class:`TrainingConfig` holds one of each and reads and writes their fields flat (``cfg.lr``,
+``TrainingConfig(backbone="gwcnet-g", lr=1e-3)``), the way a ``--config`` YAML preset and a run's
+``training_config.json`` spell them. Every field is a ``--flag`` of ``scripts/train.py`` (``--d-ext`` and
+``--d_ext`` both work); flags given on the command line override the preset's values.
 """
 
 from __future__ import annotations
@@ -15,8 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional, Sequence
 
-from ..backbone_specs import known_backbone_names
-from ..configuration_sg import INTERPOLATION_MODES, LOSS_NAMES, SGConfig
+from ..configuration_sg import LOSS_NAMES, SGConfig, config_fields
 from ..data.registry import DatasetSpec, dataset_names, get_dataset_spec
 from .schedules import lr_lambda_factory, parse_interval
 
@@ -32,44 +40,91 @@ REPORT_TO = ("auto", "jsonl", "tensorboard")
 MAIN_JOB_PRESET = "configs/synthetic_sg_gwcnet-g.yaml"
 #: Optimiser steps when neither ``max_steps`` nor ``epochs`` is set: the main job's budget, and the defaults'.
 MAIN_JOB_STEPS = 400
+#: The one model argument whose training default differs from :class:`SGConfig`'s: the range follows the data.
+MAX_DISP_NOTE = "Training default: 192, or synthetic_max_disp for a generated synthetic set."
 
 
 def _help(text: str) -> dict:
     return {"help": text}
 
 
-@dataclass
-class TrainingConfig:
-    """Everything a training run needs. Every field is a ``--flag`` of ``scripts/train.py``
-    (underscores or dashes) and a key of the ``--config`` YAML file."""
+def _fail(group: str, name: str, rule: str, value: Any) -> None:
+    raise ValueError(f"{group}.{name} {rule}, got {value!r}")
 
-    # ---------------------------------------------------------------- model
-    backbone: str = field(default="msnet2d", metadata=_help(f"stereo network: {', '.join(known_backbone_names())}"))
-    max_disp: Optional[int] = field(default=None, metadata=_help(
-        "disparity range [0, max_disp) of the model (multiple of 16); default 192, or synthetic_max_disp for --dataset synthetic"))
-    d_ext: int = field(default=16, metadata=_help("SG range extension in pixels on both sides (0 with trilinear = official network)"))
-    interpolation: str = field(default="bilinear", metadata=_help(f"cost-volume upsampling: {', '.join(INTERPOLATION_MODES)}"))
-    loss: str = field(default="sg", metadata=_help(f"training loss: {', '.join(LOSS_NAMES)}"))
-    sigma: float = field(default=0.5, metadata=_help("Sampling-Gaussian width in bins of the supervised distribution"))
-    sg_lambda: float = field(default=0.5, metadata=_help("weight of the cosine term of the SG loss"))
-    model_kwargs: dict = field(default_factory=dict, metadata=_help(
-        "further SGConfig fields as JSON, e.g. '{\"train_iters\": 8}'"))
-    head_init_scale: Optional[float] = field(default=None, metadata=_help(
+
+def _choice(group: str, obj: Any, name: str, allowed: Sequence[str]) -> None:
+    if getattr(obj, name) not in allowed:
+        _fail(group, name, f"must be one of {list(allowed)}", getattr(obj, name))
+
+
+# ==================================================================================================== model
+#: The model-side options of a run that are not :class:`SGConfig` fields (they act during training only).
+RUN_MODEL_FIELDS = [
+    ("init_from", Optional[str], field(default=None, metadata=_help(
+        "initial weights: a save_pretrained directory (or Hub id) or an official checkpoint file (.tar/.pth/.ckpt/.safetensors)"))),
+    ("head_init_scale", Optional[float], field(default=None, metadata=_help(
         "fresh models only: multiply the initial weights of the layers that produce the logits (the one-channel "
         "classifier convolutions) by this factor and zero their biases, so that training starts from wide, "
-        "unsaturated distributions (e.g. 0.1); default: the official initialisation"))
-    warmup_loss: Optional[str] = field(default=None, metadata=_help(
+        "unsaturated distributions (e.g. 0.1); default: the official initialisation"))),
+    ("warmup_loss", Optional[str], field(default=None, metadata=_help(
         f"loss of the first warmup_loss_steps steps ({', '.join(LOSS_NAMES)}), e.g. smooth_l1 before SG; the "
-        "saved model keeps --loss"))
-    warmup_loss_steps: int = field(default=0, metadata=_help("optimiser steps trained with warmup_loss"))
-    sigma_start: Optional[float] = field(default=None, metadata=_help(
+        "saved model keeps --loss"))),
+    ("warmup_loss_steps", int, field(default=0, metadata=_help("optimiser steps trained with warmup_loss"))),
+    ("sigma_start", Optional[float], field(default=None, metadata=_help(
         "SG target width (bins) at step 0, decayed geometrically to --sigma over sigma_schedule_steps (a wide "
-        "target first, the paper's sigma at the end); the saved model keeps --sigma"))
-    sigma_schedule_steps: int = field(default=0, metadata=_help("optimiser steps of the sigma_start -> sigma decay"))
-    init_from: Optional[str] = field(default=None, metadata=_help(
-        "initial weights: a save_pretrained directory (or Hub id) or an official checkpoint file (.tar/.pth/.ckpt/.safetensors)"))
+        "target first, the paper's sigma at the end); the saved model keeps --sigma"))),
+    ("sigma_schedule_steps", int, field(default=0, metadata=_help("optimiser steps of the sigma_start -> sigma decay"))),
+]
 
-    # ---------------------------------------------------------------- data
+
+def _sg_config_fields() -> list[tuple[str, Any, Any]]:
+    """:class:`SGConfig`'s arguments as dataclass fields: its defaults, types and help texts."""
+    out = []
+    for f in config_fields():
+        kind, default, text = f.type, f.default, f.help
+        if f.name == "max_disp":
+            kind, default, text = Optional[int], None, f"{text} {MAX_DISP_NOTE}"
+        out.append((f.name, kind, field(default=default, metadata=_help(text))))
+    return out
+
+
+#: The names of the model arguments that are :class:`SGConfig` fields.
+SG_CONFIG_FIELDS = tuple(f.name for f in config_fields())
+
+
+def _validate_model(self) -> None:
+    """Check the run's model-side options (the SGConfig fields are checked by :meth:`TrainingConfig.sg_config`)."""
+    g = "TrainingConfig"
+    if self.warmup_loss is not None and self.warmup_loss not in LOSS_NAMES:
+        _fail(g, "warmup_loss", f"must be one of {list(LOSS_NAMES)}", self.warmup_loss)
+    if self.warmup_loss_steps < 0:
+        _fail(g, "warmup_loss_steps", "must be >= 0", self.warmup_loss_steps)
+    if self.warmup_loss_steps and self.warmup_loss is None:
+        raise ValueError(f"{g}.warmup_loss_steps is set but warmup_loss is not")
+    if self.sigma_start is not None and not (self.sigma_start > 0 and math.isfinite(self.sigma_start)):
+        _fail(g, "sigma_start", "must be a finite number > 0", self.sigma_start)
+    if self.sigma_schedule_steps < 0:
+        _fail(g, "sigma_schedule_steps", "must be >= 0", self.sigma_schedule_steps)
+    if (self.sigma_start is None) != (self.sigma_schedule_steps == 0):
+        raise ValueError(f"{g}.sigma_start and sigma_schedule_steps must be set together")
+    if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
+        _fail(g, "head_init_scale", "must be a finite number >= 0", self.head_init_scale)
+
+
+ModelArguments = dataclasses.make_dataclass(
+    "ModelArguments", [*_sg_config_fields(), *RUN_MODEL_FIELDS],
+    namespace={"_argument_group_name": "model (SGConfig fields, then training-only options)", "validate": _validate_model,
+               "__module__": __name__,
+               "__doc__": "The model: every SGConfig argument (its default and help), then the run's model-side options."})
+
+
+# ==================================================================================================== data
+@dataclass
+class DataArguments:
+    """The training and held-out data: which dataset, how a synthetic set is generated, crops and batches."""
+
+    _argument_group_name = "data"
+
     dataset: str = field(default="synthetic", metadata=_help(f"training data: {', '.join(DATASETS)}"))
     data_root: Optional[str] = field(default=None, metadata=_help(
         "dataset root (kitti-mix: a folder holding kitti2012/ and kitti2015/, or 'ROOT2012,ROOT2015'; "
@@ -100,7 +155,43 @@ class TrainingConfig:
     num_workers: int = field(default=0, metadata=_help("DataLoader worker processes"))
     eval_max_pairs: Optional[int] = field(default=None, metadata=_help("evaluate on at most this many held-out pairs"))
 
-    # ---------------------------------------------------------------- optimisation
+
+    def __post_init__(self) -> None:
+        for name in ("crop_size", "synthetic_size"):
+            value = getattr(self, name)
+            if isinstance(value, (list, tuple)):
+                setattr(self, name, tuple(int(v) for v in value))
+
+    @property
+    def dataset_spec(self) -> DatasetSpec:
+        """The facts of ``dataset`` (:mod:`sg_stereo.data.registry`)."""
+        return get_dataset_spec(self.dataset)
+
+    def validate(self) -> None:
+        g = "TrainingConfig"
+        for name, allowed in (("dataset", DATASETS), ("augment", AUGMENTATIONS), ("sceneflow_pass", ("finalpass", "cleanpass")),
+                              ("synthetic_textures", ("mixed", "natural", "procedural"))):
+            _choice(g, self, name, allowed)
+        for name in ("batch_size", "synthetic_pairs"):
+            if int(getattr(self, name)) < 1:
+                _fail(g, name, "must be >= 1", getattr(self, name))
+        if self.num_workers < 0:
+            _fail(g, "num_workers", "must be >= 0", self.num_workers)
+        for name in ("crop_size", "synthetic_size"):
+            v = getattr(self, name)
+            if len(v) != 2 or min(v) <= 0:
+                _fail(g, name, "must be two positive integers H W", v)
+        if not self.dataset_spec.generated and not self.data_root:
+            raise ValueError(f"{g}.data_root is required for dataset {self.dataset!r}")
+
+
+# ==================================================================================================== training
+@dataclass
+class TrainingArguments:
+    """The optimisation (optimiser, schedule, budget, precision) and the output (folder, checkpoints, logs, Hub)."""
+
+    _argument_group_name = "training"
+
     optimizer: str = field(default="adamw", metadata=_help("adamw or adam"))
     lr: float = field(default=1e-3, metadata=_help("base learning rate"))
     weight_decay: float = field(default=1e-2, metadata=_help("weight decay (AdamW: decoupled)"))
@@ -126,7 +217,7 @@ class TrainingConfig:
     detect_anomaly: bool = field(default=False, metadata=_help(
         "torch.autograd.set_detect_anomaly and a finite-loss check on every step (slow: one host sync per step)"))
 
-    # ---------------------------------------------------------------- output
+
     output_dir: str = field(default="outputs/sg-msnet2d-synthetic", metadata=_help("model directory (checkpoints/ and logs/ inside)"))
     overwrite_output_dir: bool = field(default=False, metadata=_help("delete old checkpoints and logs of output_dir first"))
     resume: Optional[str] = field(default=None, metadata=_help("resume from a checkpoint folder, or 'latest' (newest in output_dir; fresh start if none)"))
@@ -141,22 +232,87 @@ class TrainingConfig:
     push_to_hub: Optional[str] = field(default=None, metadata=_help("push the final model to this Hub repo (weights, then the card)"))
     hub_private: bool = field(default=False, metadata=_help("create the Hub repo private"))
 
+
     def __post_init__(self) -> None:
-        for name in ("crop_size", "synthetic_size"):
-            value = getattr(self, name)
-            if isinstance(value, (list, tuple)):
-                setattr(self, name, tuple(int(v) for v in value))
         for name in ("checkpoint_every", "eval_every"):
             value = getattr(self, name)
             if value is not None and not isinstance(value, str):
                 setattr(self, name, str(value))
-        if isinstance(self.model_kwargs, str):
-            self.model_kwargs = json.loads(self.model_kwargs) if self.model_kwargs.strip() else {}
+
+    def validate(self) -> None:
+        g = "TrainingConfig"
+        for name, allowed in (("mixed_precision", MIXED_PRECISION), ("report_to", REPORT_TO), ("optimizer", ("adamw", "adam"))):
+            _choice(g, self, name, allowed)
+        for name in ("grad_accum", "logging_every"):
+            if int(getattr(self, name)) < 1:
+                _fail(g, name, "must be >= 1", getattr(self, name))
+        for name in ("max_steps", "epochs"):
+            if getattr(self, name) is not None and getattr(self, name) < 0:
+                _fail(g, name, "must be >= 0", getattr(self, name))
+        if not self.lr > 0:
+            _fail(g, "lr", "must be > 0", self.lr)
+        for name in ("checkpoint_every", "eval_every"):
+            parse_interval(getattr(self, name), 1, name)  # syntax check
+        lr_lambda_factory(self.lr_schedule, self.lr, 1, 1)  # syntax check
+        if self.resume is not None and self.resume != "latest" and not Path(self.resume).is_dir():
+            raise ValueError(f"{g}.resume: no checkpoint folder {self.resume}")
+
+
+# ==================================================================================================== the run
+#: The three groups, as ``TrainingConfig`` attributes.
+GROUPS = (("model", ModelArguments), ("data", DataArguments), ("training", TrainingArguments))
+#: Which group each option belongs to (the names are unique across groups).
+OPTION_GROUP = {f.name: attr for attr, cls in GROUPS for f in dataclasses.fields(cls)}
+
+
+class TrainingConfig:
+    """Everything a training run needs: ``model`` (:class:`ModelArguments`), ``data`` (:class:`DataArguments`)
+    and ``training`` (:class:`TrainingArguments`). Built from the three groups or from the options flat
+    (``TrainingConfig(backbone="msnet2d", max_steps=200)``); every option reads and writes flat too
+    (``cfg.lr``), and :meth:`to_dict` / :meth:`from_dict` / :meth:`from_yaml` use the flat names of the presets."""
+
+    def __init__(self, model: Optional[Any] = None, data: Optional[DataArguments] = None,
+                 training: Optional[TrainingArguments] = None, **options: Any) -> None:
+        unknown = sorted(set(options) - set(OPTION_GROUP))
+        if unknown:
+            raise TypeError(f"TrainingConfig got unknown option(s) {unknown}")
+        given = {"model": model, "data": data, "training": training}
+        for attr, cls in GROUPS:
+            mine = {k: v for k, v in options.items() if OPTION_GROUP[k] == attr}
+            group = given[attr]
+            if group is None:
+                group = cls(**mine)
+            elif not isinstance(group, cls):
+                raise TypeError(f"TrainingConfig.{attr} must be a {cls.__name__}, got {type(group).__name__}")
+            elif mine:
+                group = dataclasses.replace(group, **mine)
+            object.__setattr__(self, attr, group)
+
+    def __getattr__(self, name: str) -> Any:  # only for names that are not attributes: the options
+        attr = OPTION_GROUP.get(name)
+        if attr is None:
+            raise AttributeError(f"TrainingConfig has no option {name!r}")
+        return getattr(object.__getattribute__(self, attr), name)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        attr = OPTION_GROUP.get(name)
+        if attr is not None:
+            setattr(getattr(self, attr), name, value)
+        elif name in dict(GROUPS):
+            object.__setattr__(self, name, value)
+        else:
+            raise AttributeError(f"TrainingConfig has no option {name!r}")
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, TrainingConfig) and self.to_dict() == other.to_dict()
+
+    def __repr__(self) -> str:
+        return f"TrainingConfig(model={self.model!r}, data={self.data!r}, training={self.training!r})"
 
     @property
     def dataset_spec(self) -> DatasetSpec:
         """The facts of ``dataset`` (:mod:`sg_stereo.data.registry`)."""
-        return get_dataset_spec(self.dataset)
+        return self.data.dataset_spec
 
     @property
     def resolved_max_disp(self) -> int:
@@ -166,74 +322,43 @@ class TrainingConfig:
 
     def sg_config(self) -> SGConfig:
         """The model configuration these settings describe (raises ``ValueError`` naming a bad field)."""
-        kwargs = dict(self.model_kwargs)
-        kwargs.update(max_disp=self.resolved_max_disp, d_ext=self.d_ext, interpolation=self.interpolation,
-                      loss=self.loss, sigma=self.sigma, sg_lambda=self.sg_lambda)
-        return SGConfig(backbone=self.backbone, **kwargs)
+        kwargs = {name: getattr(self.model, name) for name in SG_CONFIG_FIELDS}
+        kwargs["max_disp"] = self.resolved_max_disp
+        return SGConfig(**kwargs)
 
     def validate(self) -> None:
-        """Check the fields; raises ``ValueError`` naming the offending one."""
-        def choice(name: str, allowed: Sequence[str]) -> None:
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"TrainingConfig.{name} must be one of {list(allowed)}, got {getattr(self, name)!r}")
-
-        for name, allowed in (("dataset", DATASETS), ("augment", AUGMENTATIONS), ("mixed_precision", MIXED_PRECISION),
-                              ("report_to", REPORT_TO), ("optimizer", ("adamw", "adam")),
-                              ("sceneflow_pass", ("finalpass", "cleanpass"))):
-            choice(name, allowed)
-        for name in ("batch_size", "grad_accum", "logging_every", "synthetic_pairs"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"TrainingConfig.{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.synthetic_textures not in ("mixed", "natural", "procedural"):
-            raise ValueError(f"TrainingConfig.synthetic_textures must be one of ['mixed', 'natural', 'procedural'], "
-                             f"got {self.synthetic_textures!r}")
-        if self.warmup_loss is not None and self.warmup_loss not in LOSS_NAMES:
-            raise ValueError(f"TrainingConfig.warmup_loss must be one of {list(LOSS_NAMES)}, got {self.warmup_loss!r}")
-        if self.warmup_loss_steps < 0:
-            raise ValueError(f"TrainingConfig.warmup_loss_steps must be >= 0, got {self.warmup_loss_steps!r}")
-        if self.warmup_loss_steps and self.warmup_loss is None:
-            raise ValueError("TrainingConfig.warmup_loss_steps is set but warmup_loss is not")
-        if self.sigma_start is not None and not (self.sigma_start > 0 and math.isfinite(self.sigma_start)):
-            raise ValueError(f"TrainingConfig.sigma_start must be a finite number > 0, got {self.sigma_start!r}")
-        if self.sigma_schedule_steps < 0:
-            raise ValueError(f"TrainingConfig.sigma_schedule_steps must be >= 0, got {self.sigma_schedule_steps!r}")
-        if (self.sigma_start is None) != (self.sigma_schedule_steps == 0):
-            raise ValueError("TrainingConfig.sigma_start and sigma_schedule_steps must be set together")
-        if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
-            raise ValueError(f"TrainingConfig.head_init_scale must be a finite number >= 0, got {self.head_init_scale!r}")
-        if self.num_workers < 0:
-            raise ValueError(f"TrainingConfig.num_workers must be >= 0, got {self.num_workers!r}")
-        for name in ("crop_size", "synthetic_size"):
-            v = getattr(self, name)
-            if len(v) != 2 or min(v) <= 0:
-                raise ValueError(f"TrainingConfig.{name} must be two positive integers H W, got {v!r}")
-        for name in ("max_steps", "epochs"):
-            if getattr(self, name) is not None and getattr(self, name) < 0:
-                raise ValueError(f"TrainingConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if not self.lr > 0:
-            raise ValueError(f"TrainingConfig.lr must be > 0, got {self.lr!r}")
-        if not self.dataset_spec.generated and not self.data_root:
-            raise ValueError(f"TrainingConfig.data_root is required for dataset {self.dataset!r}")
+        """Check every group, then what joins them; raises ``ValueError`` naming the offending field."""
+        self.model.validate()
+        self.data.validate()
+        self.training.validate()
         m = self.sg_config().input_multiple
         if self.crop_size[0] % m or self.crop_size[1] % m:
             raise ValueError(f"TrainingConfig.crop_size {self.crop_size} must be multiples of {m} for {self.backbone}")
-        for name in ("checkpoint_every", "eval_every"):
-            parse_interval(getattr(self, name), 1, name)  # syntax check
-        lr_lambda_factory(self.lr_schedule, self.lr, 1, 1)  # syntax check
-        if self.resume is not None and self.resume != "latest" and not Path(self.resume).is_dir():
-            raise ValueError(f"TrainingConfig.resume: no checkpoint folder {self.resume}")
 
     def to_dict(self) -> dict[str, Any]:
-        out = dataclasses.asdict(self)
+        """Every option, flat (a preset's keys), in group order."""
+        out = {}
+        for attr, _ in GROUPS:
+            out.update(dataclasses.asdict(getattr(self, attr)))
         return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
 
     @classmethod
     def from_dict(cls, values: dict[str, Any], source: str = "config") -> "TrainingConfig":
-        names = {f.name for f in dataclasses.fields(cls)}
-        clean = {}
+        """From flat options (dashes or underscores). ``model_kwargs`` (a mapping of SGConfig fields, as older
+        presets and ``training_config.json`` files wrote them) is read as those fields."""
+        clean: dict[str, Any] = {}
         for key, value in values.items():
             k = key.replace("-", "_")
-            if k not in names:
+            if k == "model_kwargs":
+                extra = json.loads(value) if isinstance(value, str) else (value or {})
+                if not isinstance(extra, dict):
+                    raise ValueError(f"{source}: model_kwargs must be a mapping of SGConfig fields, got {value!r}")
+                for name, v in extra.items():
+                    if name not in SG_CONFIG_FIELDS:
+                        raise ValueError(f"{source}: model_kwargs names {name!r}, which is not an SGConfig field")
+                    clean.setdefault(name, v)
+                continue
+            if k not in OPTION_GROUP:
                 raise ValueError(f"{source}: unknown training option {key!r}")
             clean[k] = value
         return cls(**clean)

@@ -3,23 +3,17 @@
 from __future__ import annotations
 
 import hashlib
-import inspect
 import logging
 import re
 from pathlib import Path
 
 import torch
 
-from ..configuration_sg import SGConfig
 from ..modeling_sg import SGStereoModel
 from ..pretrained import looks_like_hub_id
-from .arguments import TrainingConfig
+from .arguments import SG_CONFIG_FIELDS, TrainingConfig
 
 logger = logging.getLogger("sg_stereo.training")
-
-
-def _sg_fields() -> set[str]:
-    return {p for p in inspect.signature(SGConfig.__init__).parameters if p not in ("self", "backbone", "kwargs")}
 
 
 def build_model(cfg: TrainingConfig) -> SGStereoModel:
@@ -40,7 +34,7 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
         from ..convert import from_official, load_checkpoint_file
 
         logger.info("initialising from the official checkpoint %s", src)
-        sg = {k: v for k, v in config.to_dict().items() if k in _sg_fields()}
+        sg = {k: v for k, v in config.to_dict().items() if k in SG_CONFIG_FIELDS and k != "backbone"}
         return from_official(cfg.backbone, load_checkpoint_file(path), **sg)
     raise FileNotFoundError(f"init_from: {src} is neither a model directory nor a checkpoint file")
 
