@@ -223,6 +223,35 @@ def diagnose(run: Run, root: Path, steps: int) -> Optional[dict]:
     return record
 
 
+#: The EPE ratios reported, each over the seeds both variants ran: (numerator, denominator, what differs).
+#: The first two compare the losses from equal starts; the third is the unequal pair an earlier doc headlined.
+COMPARISONS = (
+    ("sg", "baseline", "the loss; both from the official initialisation"),
+    ("sg+head-init", "baseline+head-init", "the loss; both with the head initialisation"),
+    ("sg+head-init", "baseline", "the loss and the initialisation (unequal starts)"),
+    ("baseline+head-init", "baseline", "the initialisation; baseline loss"),
+    ("sg+head-init", "sg", "the initialisation; SG loss"),
+    ("sg+warmup", "baseline", "the loss (SG after a smooth-L1 warm-up); official initialisation"),
+    ("sg+sigma-schedule", "baseline", "the loss (SG with a sigma schedule); official initialisation"),
+)
+#: Two-sided 95 % quantiles of Student's t by degrees of freedom (seeds - 1).
+T_975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262, 10: 2.228}
+
+
+def paired_ratio(top: dict[int, float], bottom: dict[int, float]) -> Optional[dict]:
+    """``top[seed] / bottom[seed]`` over the seeds both have: the per-seed ratios, their mean and std, and the
+    95 % t-interval of the mean (``None`` with one seed). ``None`` when no seed is shared."""
+    seeds = sorted(set(top) & set(bottom))
+    if not seeds:
+        return None
+    per_seed = [top[s] / bottom[s] for s in seeds]
+    mean = statistics.fmean(per_seed)
+    std = statistics.stdev(per_seed) if len(per_seed) > 1 else 0.0
+    half = T_975[len(per_seed) - 1] * std / len(per_seed) ** 0.5 if len(per_seed) > 1 else None
+    return {"seeds": seeds, "per_seed": per_seed, "mean": mean, "std": std,
+            "ci95": None if half is None else [mean - half, mean + half]}
+
+
 def _mean(values: list) -> Optional[float]:
     values = [v for v in values if v is not None]
     return statistics.fmean(values) if values else None
@@ -257,16 +286,14 @@ def summarise(runs: list[Run], root: Path, steps: int, diagnostics: bool = False
             row["diagnostics"]["by_range_edges"] = {name: r["range"] for name, r in diags[0]["by_range"].items()}
         table[f"{backbone} | {variant}"] = {**row, "runs": items}
     ratios = {}
-    for backbone in {r.backbone for r in runs}:
-        base = table.get(f"{backbone} | baseline")
-        for variant in ("sg", "sg+head-init", "sg+warmup", "sg+sigma-schedule"):
-            sg = table.get(f"{backbone} | {variant}")
-            if base and sg:
-                pairs = {i["seed"]: i["metrics"]["epe"] for i in base["runs"]}
-                per_seed = [i["metrics"]["epe"] / pairs[i["seed"]] for i in sg["runs"] if i["seed"] in pairs]
-                ratios[f"{backbone} | {variant} / baseline"] = {
-                    "mean": statistics.fmean(per_seed) if per_seed else None,
-                    "std": statistics.stdev(per_seed) if len(per_seed) > 1 else 0.0, "per_seed": per_seed}
+    for backbone in sorted({r.backbone for r in runs}):
+        for num, den, differs in COMPARISONS:
+            top, bottom = table.get(f"{backbone} | {num}"), table.get(f"{backbone} | {den}")
+            if top and bottom:
+                ratio = paired_ratio({i["seed"]: i["metrics"]["epe"] for i in top["runs"]},
+                                     {i["seed"]: i["metrics"]["epe"] for i in bottom["runs"]})
+                if ratio:
+                    ratios[f"{backbone} | {num} / {den}"] = {**ratio, "differs": differs}
     return {"table": table, "ratios": ratios}
 
 
@@ -304,13 +331,15 @@ def markdown(summary: dict, budget: Budget) -> str:
             lines.append(f"| {row['backbone']} | {row['variant']} | {num(d['ause'], 3)} | {num(d['ause_normalized'], 3)} | "
                          f"{num(d['multimodality'], 3)} | " + " | ".join(num(d["by_range_epe"][n], 3) for n in edges) + " |")
     if summary["ratios"]:
-        lines += ["", "SG's held-out EPE divided by the baseline's, seed by seed (same seed, same data, same steps):", "",
-                  "| backbone | variant | EPE / baseline EPE (mean ± std) | per seed |", "|---|---|---|---|"]
+        lines += ["", "Held-out EPE ratios, seed by seed (a seed fixes the data order, the crops and the initial weights, but for "
+                  "the rescaled classifiers), with the 95 % t-interval of the mean over seeds:", "",
+                  "| backbone | EPE ratio | what differs | mean ± std | 95 % interval | per seed |",
+                  "|---|---|---|---|---|---|"]
         for name, r in summary["ratios"].items():
-            if r["mean"] is not None:
-                backbone, variant = name.removesuffix(" / baseline").split(" | ", 1)
-                lines.append(f"| {backbone} | {variant} | {r['mean']:.3f} ± {r['std']:.3f} | "
-                             + ", ".join(f"{v:.3f}" for v in r["per_seed"]) + " |")
+            backbone, ratio = name.split(" | ", 1)
+            ci = "-" if r["ci95"] is None else f"{r['ci95'][0]:.3f} – {r['ci95'][1]:.3f}"
+            lines.append(f"| {backbone} | {ratio} | {r['differs']} | {r['mean']:.3f} ± {r['std']:.3f} | {ci} | "
+                         + ", ".join(f"{v:.3f} (seed {s})" for s, v in zip(r["seeds"], r["per_seed"])) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -360,6 +389,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--ablation-base", default="sg+head-init")
     p.add_argument("--ablation-seeds", nargs="+", type=int, default=[1])
     p.add_argument("--steps", type=int, default=None, help="optimiser steps per run (default 240)")
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="held-out evaluation (and checkpoint) interval in steps (default: 40, or a sixth of --steps)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: torch's)")
     p.add_argument("--jobs", type=int, default=1,
                    help="runs trained at once (each with --threads, default: the CPU count divided by --jobs); two "
@@ -374,6 +405,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     budget = QUICK if args.quick else Budget()
     if args.steps:
         budget.steps, budget.eval_every = args.steps, max(1, args.steps // 6)
+    if args.eval_every:
+        if args.eval_every < 1:
+            p.error(f"--eval-every must be at least 1, got {args.eval_every}")
+        budget.eval_every = args.eval_every
     if args.jobs < 1:
         p.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.threads:

@@ -56,7 +56,7 @@ def test_quick_run_writes_table_results_and_curves(quick_ablation):
         assert len(row["runs"][0]["curve"]["steps"]) >= 2
     assert "gwcnet-g | sg / baseline" in results["ratios"]
     table = (out / "table.md").read_text()
-    assert "| gwcnet-g | sg |" in table and "EPE / baseline EPE" in table
+    assert "| gwcnet-g | sg |" in table and "| gwcnet-g | sg / baseline |" in table
     # the final models' diagnostics: AUSE, multimodality and errors by range, per run and in the table
     diag = rows["gwcnet-g | sg"]["runs"][0]["diagnostics"]
     assert diag["ause"] >= 0 and 0 <= diag["multimodality"] <= 1
@@ -70,6 +70,17 @@ def test_quick_run_writes_table_results_and_curves(quick_ablation):
     mtime = (out / "runs" / "gwcnet-g" / "sg" / "seed1" / "eval_results.json").stat().st_mtime
     assert bench.main(["--out", str(out), "--quick"]) == 0
     assert (out / "runs" / "gwcnet-g" / "sg" / "seed1" / "eval_results.json").stat().st_mtime == mtime
+
+
+def test_paired_ratio_and_its_interval():
+    bench = load_benchmark()
+    r = bench.paired_ratio({1: 5.0, 2: 10.0, 3: 7.0}, {1: 10.0, 2: 10.0})  # seed 3 has no partner
+    assert r["seeds"] == [1, 2] and r["per_seed"] == [0.5, 1.0] and r["mean"] == pytest.approx(0.75)
+    half = 12.706 * r["std"] / 2 ** 0.5  # t(0.975, 1 degree of freedom)
+    assert r["ci95"] == pytest.approx([0.75 - half, 0.75 + half])
+    assert bench.paired_ratio({1: 2.0}, {1: 4.0})["ci95"] is None and bench.paired_ratio({1: 2.0}, {2: 4.0}) is None
+    # the equal-start comparisons come first
+    assert bench.COMPARISONS[0][:2] == ("sg", "baseline") and bench.COMPARISONS[1][:2] == ("sg+head-init", "baseline+head-init")
 
 
 def test_gradient_diagnostics_on_the_quick_ablation(quick_ablation, tmp_path, capsys):
