@@ -223,7 +223,7 @@ def test_invalid_options():
     with pytest.raises(ValueError, match="textures"):
         render_pair(32, 64, 16, textures="photos")
     with pytest.raises(ValueError, match="generator_version"):
-        render_pair(32, 64, 16, generator_version="3")
+        render_pair(32, 64, 16, generator_version="4")
     with pytest.raises(ValueError, match="num_objects"):
         render_pair(32, 64, 16, num_objects=(5, 2))
     assert render_pair(32, 64, 16, num_objects=0, photometric=False).disparity.max() <= 0.2 * 16  # background only

@@ -44,7 +44,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--num-objects", type=int, nargs=2, default=None, metavar=("LO", "HI"),
                    help="foreground shapes per scene (inclusive range; default 6 16)")
     p.add_argument("--generator-version", choices=GENERATOR_VERSIONS, default=GENERATOR_VERSION,
-                   help="scene layout (1: the earlier, fewer objects near the top of the range)")
+                   help="scene generator (1: the earlier layout, fewer objects near the top of the range; 3: version 2 "
+                        "plus thin structures, curved, textureless and repeated-pattern surfaces and camera effects)")
     p.add_argument("--workers", type=int, default=None, help="rendering processes (default: the CPUs available)")
     p.add_argument("--right-disparity", action="store_true", help="also write right-view disparities")
     p.add_argument("--occlusion", action="store_true", help="also write occlusion masks (disparity_occlusions/)")

@@ -26,6 +26,7 @@ from typing import Any, Optional, Sequence
 
 from ..configuration_sg import LOSS_NAMES, SGConfig, config_fields
 from ..data.registry import DatasetSpec, dataset_names, get_dataset_spec
+from ..data.synthetic.scenes import GENERATOR_VERSION, GENERATOR_VERSIONS
 from .schedules import lr_lambda_factory, parse_interval
 
 #: Datasets a run can train on: every evaluation dataset but Middlebury (an evaluation set only); ``folder`` is
@@ -141,6 +142,10 @@ class DataArguments:
     synthetic_size: list[int] = field(default_factory=lambda: [96, 192], metadata=_help("synthetic: image size H W"))
     synthetic_max_disp: int = field(default=64, metadata=_help("synthetic: largest disparity of the generated scenes"))
     synthetic_seed: int = field(default=0, metadata=_help("synthetic: generator seed"))
+    synthetic_generator: str = field(default=GENERATOR_VERSION, metadata=_help(
+        f"synthetic: scene generator version ({', '.join(GENERATOR_VERSIONS)}); 3 adds thin structures, curved, "
+        "textureless and repeated-pattern surfaces and, with synthetic_photometric, camera effects (JPEG, "
+        "vignetting, defocus, a vertical misalignment of up to 0.5 px)"))
     synthetic_textures: str = field(default="mixed", metadata=_help(
         "synthetic: textures of the scenes: mixed (photographs shipped by scikit-image and procedural ones), "
         "natural or procedural"))
@@ -170,7 +175,8 @@ class DataArguments:
     def validate(self) -> None:
         g = "TrainingConfig"
         for name, allowed in (("dataset", DATASETS), ("augment", AUGMENTATIONS), ("sceneflow_pass", ("finalpass", "cleanpass")),
-                              ("synthetic_textures", ("mixed", "natural", "procedural"))):
+                              ("synthetic_textures", ("mixed", "natural", "procedural")),
+                              ("synthetic_generator", GENERATOR_VERSIONS)):
             _choice(g, self, name, allowed)
         for name in ("batch_size", "synthetic_pairs"):
             if int(getattr(self, name)) < 1:

@@ -17,7 +17,6 @@ from typing import Any, Callable, Optional
 import numpy as np
 import torch
 
-from ..data.synthetic import GENERATOR_VERSION
 from ..evaluation import dataset_root
 from .arguments import TrainingConfig
 
@@ -83,7 +82,7 @@ def synthetic_root(cfg: TrainingConfig) -> Path:
         return Path(cfg.data_root)
     h, w = cfg.synthetic_size
     key = f"n{cfg.synthetic_pairs}-t{cfg.synthetic_test_pairs}-{h}x{w}-d{cfg.synthetic_max_disp}-s{cfg.synthetic_seed}"
-    key += f"-{cfg.synthetic_textures}{'' if cfg.synthetic_photometric else '-clean'}-v{GENERATOR_VERSION}"
+    key += f"-{cfg.synthetic_textures}{'' if cfg.synthetic_photometric else '-clean'}-v{cfg.synthetic_generator}"
     return Path(cfg.synthetic_cache) / key
 
 
@@ -99,7 +98,7 @@ def ensure_synthetic(cfg: TrainingConfig, is_main: bool = True) -> Path:
     h, w = cfg.synthetic_size
     want = {"train": cfg.synthetic_pairs, "test": cfg.synthetic_test_pairs, "height": h, "width": w,
             "max_disp": cfg.synthetic_max_disp, "seed": cfg.synthetic_seed, "textures": cfg.synthetic_textures,
-            "photometric": cfg.synthetic_photometric, "generator_version": GENERATOR_VERSION}
+            "photometric": cfg.synthetic_photometric, "generator_version": cfg.synthetic_generator}
     if meta_path.is_file():
         meta = json.loads(meta_path.read_text())
         if cfg.data_root or all(meta.get(k) == v for k, v in want.items()):
@@ -120,6 +119,7 @@ def ensure_synthetic(cfg: TrainingConfig, is_main: bool = True) -> Path:
                                  max_disp=cfg.synthetic_max_disp, seed=cfg.synthetic_seed,
                                  num_test=cfg.synthetic_test_pairs, passes=("finalpass",), textures=cfg.synthetic_textures,
                                  photometric=cfg.synthetic_photometric, workers=cfg.synthetic_workers,
+                                 generator_version=cfg.synthetic_generator,
                                  progress=cfg.progress_bar and None)
     if root.exists():
         shutil.rmtree(root)

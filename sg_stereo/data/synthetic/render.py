@@ -35,7 +35,8 @@ from typing import Optional, Sequence, Union
 import cv2
 import numpy as np
 
-from .scenes import GENERATOR_VERSION, _check_options, _make_scene, _make_scene_v2, _num_objects, _Surface
+from .scenes import GENERATOR_VERSION, _check_options, _make_scene, _make_scene_v2, _make_scene_v3, _num_objects, _Surface
+from .structures import camera_effects
 
 
 # ============================================================================================
@@ -61,10 +62,10 @@ def _render(surfaces: Sequence[_Surface], h: int, w: int, view: str) -> tuple[np
         xs = np.arange(x0, x1, dtype=np.float64)[None, :]
         ys = np.arange(y0, y1, dtype=np.float64)[:, None]
         if view == "left":
-            d = s.a * xs + s.b * ys + s.c
+            d = s.disparity(xs, ys)
             u = np.broadcast_to(xs, d.shape)
         else:
-            d = (s.a * xs + s.b * ys + s.c) / (1.0 - s.a)
+            d = s.right_disparity(xs, ys)
             u = xs + d
         z = zbuf[y0:y1, x0:x1]
         upd = d > z
@@ -108,7 +109,7 @@ def _occlusion(surfaces: Sequence[_Surface], disp: np.ndarray, ids: np.ndarray) 
             continue
         rows, cols = np.nonzero(cand)
         x, y = sub_x[rows, cols], (y0 + rows).astype(np.float64)
-        d_r = (s.a * x + s.b * y + s.c) / (1.0 - s.a)  # the surface in right coordinates at (x, y)
+        d_r = s.right_disparity(x, y)  # the surface in right coordinates at (x, y)
         hit = d_r > sub_d[rows, cols] + tol
         if s.shape is not None:
             hit &= s.shape.contains(x + d_r, y)
@@ -149,6 +150,8 @@ class SyntheticPair:
         disparity_right: ``float32 [H, W]`` exact right-view disparity.
         occlusion: ``bool [H, W]``, True where the left pixel is not visible in the right view (its
             match ``x - d`` is left of the right image, or a closer surface covers it there).
+        camera: the camera effects applied (generator version 3 with ``photometric=True``:
+            ``vertical_shift`` in px, ``jpeg_quality``, ``vignetting``, ``defocus``); ``None`` otherwise.
     """
 
     left: np.ndarray
@@ -156,18 +159,23 @@ class SyntheticPair:
     disparity: np.ndarray
     disparity_right: np.ndarray
     occlusion: Optional[np.ndarray] = None
+    camera: Optional[dict] = None
 
 
 def _render_surfaces(surfaces: Sequence[_Surface], h: int, w: int, rng: Optional[np.random.Generator] = None,
-                     photometric: bool = False) -> SyntheticPair:
-    """Render explicit surfaces into both views (+ occlusion); photometric effects drawn from ``rng``."""
+                     photometric: bool = False, camera: bool = False) -> SyntheticPair:
+    """Render explicit surfaces into both views (+ occlusion); photometric effects (and with ``camera`` the
+    camera effects of :func:`~sg_stereo.data.synthetic.structures.camera_effects`) drawn from ``rng``."""
     left, disp, ids = _render(surfaces, h, w, "left")
     right, disp_r, _ = _render(surfaces, h, w, "right")
     occ = _occlusion(surfaces, disp, ids)
+    applied = None
     if photometric:
         left, right = _photometric(rng, left), _photometric(rng, right)
+        if camera:
+            left, right, applied = camera_effects(rng, left, right)
     to8 = lambda x: np.clip(np.round(x), 0, 255).astype(np.uint8)  # noqa: E731
-    return SyntheticPair(to8(left), to8(right), disp.astype(np.float32), disp_r.astype(np.float32), occ)
+    return SyntheticPair(to8(left), to8(right), disp.astype(np.float32), disp_r.astype(np.float32), occ, applied)
 
 
 def render_pair(height: int = 256, width: int = 512, max_disp: float = 192,
@@ -188,7 +196,9 @@ def render_pair(height: int = 256, width: int = 512, max_disp: float = 192,
             seed gives the same geometry with either value). ``False``: the clean render.
         num_objects: number of foreground shapes, an int or an inclusive range ``(lo, hi)``; default
             ``(6, 16)`` (version 1: ``(4, 8)``).
-        generator_version: ``"2"`` (default) or ``"1"`` (the earlier scene layout; with
+        generator_version: ``"2"`` (default), ``"3"`` (version 2 plus thin structures, curved, textureless
+            and repeated-pattern surfaces, and with ``photometric`` the camera effects: JPEG, vignetting,
+            defocus, a vertical misalignment of up to 0.5 px) or ``"1"`` (the earlier scene layout; with
             ``textures="procedural", photometric=False`` identical to the earlier generator).
 
     Returns:
@@ -200,6 +210,8 @@ def render_pair(height: int = 256, width: int = 512, max_disp: float = 192,
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(np.random.SeedSequence(seed))
     if version == "1":
         surfaces = _make_scene(rng, height, width, float(max_disp), textures, n_obj)
-    else:
+    elif version == "2":
         surfaces = _make_scene_v2(rng, height, width, float(max_disp), textures, n_obj)
-    return _render_surfaces(surfaces, height, width, rng, photometric)
+    else:
+        surfaces = _make_scene_v3(rng, height, width, float(max_disp), textures, n_obj)
+    return _render_surfaces(surfaces, height, width, rng, photometric, camera=version == "3")

@@ -5,7 +5,10 @@ A scene is a slanted, textured background plane plus many textured, slanted plan
 ``d(x, y) = a*x + b*y + c`` (pixel centres at integer coordinates); shapes and textures are defined
 in left-view coordinates.
 
-Versions (``generator_version``): ``"2"`` (default, :func:`_make_scene_v2`) places 6-16 objects
+Versions (``generator_version``): ``"3"`` (:func:`_make_scene_v3`) is version 2's layout plus thin
+structures (fences, grilles, wires, poles), curved surfaces, textureless and repeated-pattern surfaces
+(:mod:`.structures`), rendered with camera effects (JPEG, vignetting, defocus, a vertical misalignment).
+``"2"`` (default, :func:`_make_scene_v2`) places 6-16 objects
 (``num_objects``) anywhere in ``[0, 0.95 * max_disp]``, some large, many cut by the image borders.
 ``"1"`` (:func:`_make_scene`) is the earlier scene layout (4-8 objects near the top of the range); with
 ``textures="procedural", photometric=False`` it reproduces the earlier generator's outputs bit for bit.
@@ -19,11 +22,12 @@ from typing import Optional, Sequence, Union
 
 import numpy as np
 
+from . import structures
 from .textures import TEXTURE_MODES, _surface_texture, _texture
 
 #: Version of the default scene generator, written to ``synthetic_sceneflow.json``.
 GENERATOR_VERSION = "2"
-GENERATOR_VERSIONS = ("1", "2")
+GENERATOR_VERSIONS = ("1", "2", "3")
 
 
 # ============================================================================================
@@ -41,6 +45,10 @@ class _Shape:
 
     def contains(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         du, dv = u - self.cx, v - self.cy
+        if self.kind == "lattice":
+            return structures.lattice_contains(du, dv, self.params)
+        if self.kind == "strip":
+            return structures.strip_contains(du, dv, self.params)
         if self.kind == "ellipse":
             rx, ry, th = self.params
             c, s = math.cos(th), math.sin(th)
@@ -96,7 +104,8 @@ def _random_shape(rng: np.random.Generator, cx: float, cy: float, radius: float)
 
 @dataclass
 class _Surface:
-    """A textured plane ``d = a*x + b*y + c`` (left view), optionally bounded by a shape."""
+    """A textured plane ``d = a*x + b*y + c`` (left view), optionally curved (``curve = (k, m, px, py)``
+    adds ``k*(x - px)**2 + m*(y - py)**2``) and bounded by a shape."""
 
     a: float
     b: float
@@ -106,6 +115,15 @@ class _Surface:
     tx0: int
     ty0: int
     d_range: tuple[float, float]  # disparity extremes over the surface's extent
+    curve: Optional[tuple] = None
+
+    def disparity(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Left-view disparity at left-view ``(x, y)``."""
+        return structures.curved_disparity(x, y, (self.a, self.b, self.c), self.curve)
+
+    def right_disparity(self, xr: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Disparity seen from the right view at ``(xr, y)`` (``-inf`` where the surface does not reach)."""
+        return structures.right_disparity(xr, y, (self.a, self.b, self.c), self.curve)
 
     def sample(self, u: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Texture at left-view coordinates ``(u, y)`` (``y`` integer rows), linear in ``u``:
@@ -208,6 +226,91 @@ def _make_scene_v2(rng: np.random.Generator, h: int, w: int, max_disp: float, te
         surface = _object(rng, h, w, max_disp, float(dc), cx, cy, radius, hi + 0.005 * max_disp, textures)
         if surface is not None:
             surfaces.append(surface)
+    return surfaces
+
+
+def _extent_range(surface: _Surface, h: int, w: int) -> tuple[float, float]:
+    """Disparity extremes of a curved surface over its bounding box (evaluated on the pixel grid and at the
+    box corners)."""
+    u0, v0, u1, v1 = surface.shape.bbox
+    xs = np.concatenate([np.arange(math.floor(u0), math.ceil(u1) + 1, dtype=np.float64), [u0, u1]])
+    ys = np.concatenate([np.arange(math.floor(v0), math.ceil(v1) + 1, dtype=np.float64), [v0, v1]])
+    d = surface.disparity(xs[None, :], ys[:, None])
+    return float(d.min()), float(d.max())
+
+
+def _thin_object(rng: np.random.Generator, h: int, w: int, max_disp: float, dc: float, d_floor: float,
+                 textures: str, wire: bool) -> Optional[_Surface]:
+    """A fence or grille (``wire=False``) or a wire or pole crossing much of the image (``wire=True``),
+    slightly slanted, at disparity ``dc`` at its centre."""
+    size = min(h, w)
+    cx, cy = rng.uniform(0.0, w), rng.uniform(0.0, h)
+    if wire:
+        params = structures.random_strip_params(rng, rng.uniform(0.5, 1.5) * max(h, w))
+        theta, half_len, half_w = params
+        ex = abs(half_len * math.cos(theta)) + abs(half_w * math.sin(theta))
+        ey = abs(half_len * math.sin(theta)) + abs(half_w * math.cos(theta))
+        shape = _Shape("strip", cx, cy, params, (cx - ex, cy - ey, cx + ex, cy + ey))
+    else:
+        radius = size * rng.uniform(0.2, 0.45)
+        params = structures.random_lattice_params(rng, radius)
+        e = math.hypot(params[1], params[2])
+        shape = _Shape("lattice", cx, cy, params, (cx - e, cy - e, cx + e, cy + e))
+    u0, v0, u1, v1 = shape.bbox
+    ext = max(u1 - u0, v1 - v0) / 2 + 1
+    smax = min(0.2, 0.1 * dc / ext)
+    a, b = rng.uniform(-smax, smax), rng.uniform(-smax, smax)
+    c = dc - a * cx - b * cy
+    corners = [a * x + b * y + c for x in (u0, u1) for y in (v0, v1)]
+    dmin, dmax = min(corners), max(corners)
+    if dmin < d_floor or dmax > 0.99 * max_disp:
+        a = b = 0.0
+        c, dmin, dmax = dc, dc, dc
+    tx0, ty0 = max(int(math.floor(u0)) - 1, -1), max(0, int(math.floor(v0)) - 1)
+    tx1, ty1 = min(int(math.ceil(u1)) + 2, w + int(math.ceil(dmax)) + 2), min(h, int(math.ceil(v1)) + 2)
+    if ty1 <= ty0 or tx1 <= tx0:
+        return None
+    tex = _surface_texture(rng, ty1 - ty0, tx1 - tx0, size / 6, textures)
+    return _Surface(a, b, c, shape, tex, tx0, ty0, (dmin, dmax))
+
+
+def _v3_texture(rng: np.random.Generator, surface: _Surface, share: float) -> None:
+    """Replace the surface's texture by a textureless one or a repeated pattern, each with probability ``share``."""
+    r = rng.random()
+    th, tw = surface.texture.shape[:2]
+    if r < share:
+        surface.texture = structures.flat_texture(rng, th, tw)
+    elif r < 2 * share:
+        surface.texture = structures.periodic_texture(rng, th, tw)
+
+
+def _make_scene_v3(rng: np.random.Generator, h: int, w: int, max_disp: float, textures: str,
+                   num_objects: tuple[int, int]) -> list[_Surface]:
+    """Version 3 scenes: version 2's layout, a third of its objects curved (bulges and hollows of up to
+    8 % of their disparity), 12 % of the surfaces textureless and 12 % a repeated pattern (the background: 8 %
+    each), then 1-3 fences or grilles and 0-3 wires or poles at random depths (:mod:`.structures`)."""
+    surfaces = _make_scene_v2(rng, h, w, max_disp, textures, num_objects)
+    background = surfaces[0]
+    d_floor = background.d_range[1] + 0.005 * max_disp
+    _v3_texture(rng, background, 0.08)
+    for s in surfaces[1:]:
+        _v3_texture(rng, s, 0.12)
+        if rng.random() < 1 / 3 and s.shape is not None:
+            u0, v0, u1, v1 = s.shape.bbox
+            extent = max(u1 - u0, v1 - v0) / 2 + 1
+            dc = s.a * s.shape.cx + s.b * s.shape.cy + s.c
+            curved = _Surface(s.a, s.b, s.c, s.shape, s.texture, s.tx0, s.ty0, s.d_range,
+                              structures.random_curve(rng, s.a, s.shape.cx, s.shape.cy, extent, 0.08 * dc))
+            lo, hi = _extent_range(curved, h, w)
+            if lo > d_floor and hi < 0.99 * max_disp and curved.tx0 + curved.texture.shape[1] >= min(u1 + 1, w + hi):
+                curved.d_range = (lo, hi)
+                surfaces[surfaces.index(s)] = curved
+    near, top = d_floor + 0.02 * max_disp, 0.95 * max_disp
+    for wire, count in ((False, int(rng.integers(1, 4))), (True, int(rng.integers(0, 4)))):
+        for _ in range(count):
+            thin = _thin_object(rng, h, w, max_disp, float(rng.uniform(near, top)), d_floor, textures, wire)
+            if thin is not None:
+                surfaces.append(thin)
     return surfaces
 
 
