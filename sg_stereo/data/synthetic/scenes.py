@@ -179,22 +179,30 @@ def _background(rng: np.random.Generator, h: int, w: int, lo: float, hi: float, 
     return _Surface(a, b, c, None, tex, 0, 0, (min(corners), max(corners)))
 
 
+def _slanted_plane(rng: np.random.Generator, shape: _Shape, dc: float, slant: tuple[float, float], d_floor: float,
+                   max_disp: float) -> tuple[float, float, float, float, float]:
+    """A random plane through disparity ``dc`` at the shape's centre: ``(a, b, c, dmin, dmax)``. Its slopes are
+    at most ``min(slant[0], slant[1] * dc / half-extent)``; flattened (fronto-parallel) when a corner of the
+    shape's bounding box would leave ``(d_floor, 0.99 * max_disp)``."""
+    u0, v0, u1, v1 = shape.bbox
+    ext = max(u1 - u0, v1 - v0) / 2 + 1
+    smax = min(slant[0], slant[1] * dc / ext)
+    a, b = rng.uniform(-smax, smax), rng.uniform(-smax, smax)
+    c = dc - a * shape.cx - b * shape.cy
+    corners = [a * x + b * y + c for x in (u0, u1) for y in (v0, v1)]
+    dmin, dmax = min(corners), max(corners)
+    if dmin < d_floor or dmax > 0.99 * max_disp:
+        return 0.0, 0.0, dc, dc, dc
+    return a, b, c, dmin, dmax
+
+
 def _object(rng: np.random.Generator, h: int, w: int, max_disp: float, dc: float, cx: float, cy: float,
             radius: float, d_floor: float, textures: str, clip_texture: bool = True) -> Optional[_Surface]:
     """A random slanted shape centred at ``(cx, cy)`` with disparity ``dc`` there; flattened when a
     corner of its bounding box would leave ``(d_floor, 0.99 * max_disp)``."""
     shape = _random_shape(rng, cx, cy, radius)
     u0, v0, u1, v1 = shape.bbox
-    ext = max(u1 - u0, v1 - v0) / 2 + 1
-    smax = min(0.3, 0.15 * dc / ext)
-    a, b = rng.uniform(-smax, smax), rng.uniform(-smax, smax)
-    c = dc - a * cx - b * cy
-    corners = [a * x + b * y + c for x in (u0, u1) for y in (v0, v1)]
-    dmin, dmax = min(corners), max(corners)
-    if dmin < d_floor or dmax > 0.99 * max_disp:
-        a = b = 0.0
-        c = dc
-        dmin = dmax = dc
+    a, b, c, dmin, dmax = _slanted_plane(rng, shape, dc, (0.3, 0.15), d_floor, max_disp)
     tx0, ty0 = int(math.floor(u0)) - 1, max(0, int(math.floor(v0)) - 1)
     tx1, ty1 = int(math.ceil(u1)) + 2, min(h, int(math.ceil(v1)) + 2)
     if clip_texture:  # the views only see left-view columns 0 .. w - 1 + d
@@ -257,15 +265,7 @@ def _thin_object(rng: np.random.Generator, h: int, w: int, max_disp: float, dc: 
         e = math.hypot(params[1], params[2])
         shape = _Shape("lattice", cx, cy, params, (cx - e, cy - e, cx + e, cy + e))
     u0, v0, u1, v1 = shape.bbox
-    ext = max(u1 - u0, v1 - v0) / 2 + 1
-    smax = min(0.2, 0.1 * dc / ext)
-    a, b = rng.uniform(-smax, smax), rng.uniform(-smax, smax)
-    c = dc - a * cx - b * cy
-    corners = [a * x + b * y + c for x in (u0, u1) for y in (v0, v1)]
-    dmin, dmax = min(corners), max(corners)
-    if dmin < d_floor or dmax > 0.99 * max_disp:
-        a = b = 0.0
-        c, dmin, dmax = dc, dc, dc
+    a, b, c, dmin, dmax = _slanted_plane(rng, shape, dc, (0.2, 0.1), d_floor, max_disp)
     tx0, ty0 = max(int(math.floor(u0)) - 1, -1), max(0, int(math.floor(v0)) - 1)
     tx1, ty1 = min(int(math.ceil(u1)) + 2, w + int(math.ceil(dmax)) + 2), min(h, int(math.ceil(v1)) + 2)
     if ty1 <= ty0 or tx1 <= tx0:
