@@ -98,6 +98,7 @@ def test_model_directory_without_config(images, tmp_path):
         (["--model", "{model}", "--dtype", "int8"], ["--dtype", "invalid choice"]),
         (["--model", "{model}", "--colormap", "rainbow"], ["--colormap must be one of", "turbo"]),
         (["--model", "{model}", "--device", "nonsense"], ["--device nonsense"]),
+        (["--model", "{model}", "--max-megapixels", "0"], ["--max-megapixels must be > 0"]),
     ],
 )
 def test_argument_errors_are_one_line(images, model_dir, extra, fragments):

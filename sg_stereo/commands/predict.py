@@ -58,6 +58,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--dtype", default=None, choices=["float32", "float16", "bfloat16"], help="network dtype")
     p.add_argument("--batch-size", type=int, default=1, help="pairs per forward pass (same-size pairs only)")
     p.add_argument("--padding", default="replicate", choices=["replicate", "zeros"], help="padding mode")
+    p.add_argument("--max-megapixels", type=float, default=None,
+                   help="run big pairs in overlapping tiles of at most this many megapixels each (bounded memory; "
+                        "e.g. 0.5 keeps GwcNet-g under about 2.5 GB at any image size)")
     p.add_argument("--colormap", default="turbo", help="colour map of the coloured disparity (turbo, magma, ...)")
     p.add_argument("--max-color", type=float, default=None, help="disparity mapped to the last colour (default: 99th percentile per image)")
     g = p.add_argument_group("point clouds")
@@ -216,7 +219,11 @@ def load_predictor(args: argparse.Namespace):
     if args.colormap not in COLORMAPS:
         raise UsageError(f"--colormap must be one of {', '.join(sorted(COLORMAPS))}, got {args.colormap!r}")
     check_device(args.device)
+    if args.max_megapixels is not None and not args.max_megapixels > 0:
+        raise UsageError(f"--max-megapixels must be > 0, got {args.max_megapixels:g}")
     if Path(args.model).suffix.lower() == ".onnx":
+        if args.max_megapixels is not None:
+            raise UsageError("--max-megapixels (tiled inference) needs a PyTorch model, not an .onnx file")
         if args.dtype not in (None, "float32"):
             raise UsageError(f"--dtype {args.dtype}: an ONNX model runs in float32")
         try:
@@ -231,7 +238,8 @@ def load_predictor(args: argparse.Namespace):
 
         hub_logging.set_verbosity_error()
     try:
-        return StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size, padding_mode=args.padding)
+        return StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size, padding_mode=args.padding,
+                               max_megapixels=args.max_megapixels)
     except Exception as exc:  # noqa: BLE001  (a broken directory, a Hub id that cannot be fetched: one line)
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         where = "" if Path(args.model).is_dir() else "directory does not exist and "

@@ -19,6 +19,7 @@ from ..modeling_sg import SGStereoModel
 from ..optimization import auto_dtype, optimize_for_inference
 from ..ops import uncertainty as distribution_std
 from .images import ImageInput, check_value_range, load_pair, split_images
+from .tiling import DEFAULT_OVERLAP, Tile, plan_tiles, predict_tiled, tile_pixels
 from .visualize import OutputOptions, PredictionResult, make_prediction_result
 
 __all__ = ["BACKENDS", "StereoPredictor", "predict"]
@@ -77,6 +78,13 @@ class StereoPredictor:
             run by ONNX Runtime on ``device`` ``"cpu"`` (default) or ``"cuda"``; ``dtype`` must be float32. The
             images are prepared exactly as for PyTorch, from the config stored in the file; a static-size
             export only takes images that pad to its size (else a ``ValueError`` names both sizes).
+        max_megapixels: the largest network input per pass, in megapixels (``None``, default: the whole pair
+            in one pass). A larger pair is cut into overlapping tiles that each fit, run one by one and blended
+            (:mod:`sg_stereo.inference.tiling`), so that peak memory stays that of one tile whatever the image
+            size; the result differs from the one-pass result only near the tile seams (``docs/performance.md``
+            measures by how much).
+        tile_overlap: the band (px) over which neighbouring tiles are blended; as much context again is
+            added beyond it.
 
     ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
     config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
@@ -92,9 +100,20 @@ class StereoPredictor:
         padding_mode: str = "replicate",
         backend: str = "torch",
         optimize: bool = True,
+        max_megapixels: float | None = None,
+        tile_overlap: int = DEFAULT_OVERLAP,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if max_megapixels is not None:
+            if isinstance(max_megapixels, bool) or not isinstance(max_megapixels, (int, float)) or not max_megapixels > 0:
+                raise ValueError(f"max_megapixels must be a number > 0 (or None), got {max_megapixels!r}")
+            if backend == "onnxruntime":
+                raise ValueError("max_megapixels (tiled inference) needs backend='torch'")
+        if isinstance(tile_overlap, bool) or not isinstance(tile_overlap, int) or tile_overlap < 0:
+            raise ValueError(f"tile_overlap must be an integer >= 0, got {tile_overlap!r}")
+        self.max_megapixels = max_megapixels
+        self.tile_overlap = tile_overlap
         self.backend = backend
         self.optimize = bool(optimize)
         self._optimized: tuple[tuple, SGStereoModel] | None = None
@@ -219,6 +238,24 @@ class StereoPredictor:
         """
         if self.backend == "onnxruntime":
             self.model.check_size(*self.padded_size(*left.shape[-2:]), image_size=tuple(left.shape[-2:]))
+        tiles = self.tiles(*left.shape[-2:])
+        if len(tiles) == 1:
+            return self._infer_one(left, right)
+        from tqdm.auto import tqdm
+
+        with tqdm(total=len(tiles), desc="tiles", unit="tile", leave=False, disable=None) as bar:
+            return predict_tiled(left, right, self._infer_one, tiles, self.tile_overlap,
+                                 progress=lambda done, total: bar.update(1))
+
+    def tiles(self, height: int, width: int) -> list[Tile]:
+        """The tiles an ``H x W`` pair is run in (one, the whole image, without ``max_megapixels``)."""
+        if self.max_megapixels is None:
+            return plan_tiles(height, width, height * width, 0, 0, 0)
+        reach = int(self.config.max_disp + self.config.d_ext)
+        return plan_tiles(height, width, int(self.max_megapixels * 1e6), reach, self.tile_overlap, self.tile_overlap,
+                          pixels=tile_pixels(self.processor.input_multiple, self.processor.min_input_size))
+
+    def _infer_one(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.inference_mode():
             lx, rx, padding = self.processor.preprocess(left, right, device=self.device, dtype=self.dtype)
         return self.forward(lx, rx, padding)
@@ -318,9 +355,11 @@ def predict(
     dtype: torch.dtype | str | None = None,
     batch_size: int = 1,
     padding_mode: str = "replicate", backend: str = "torch", optimize: bool = True,
+    max_megapixels: float | None = None,
     **options: Any,
 ) -> PredictionResult | list[PredictionResult]:
-    """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize).predict(left, right, **options)``.
+    """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize,
+    max_megapixels).predict(left, right, **options)``.
 
     ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``
     (see :meth:`StereoPredictor.predict`). ``model=None`` (default) uses the shipped default model
@@ -328,5 +367,5 @@ def predict(
     loaded on every ``predict`` call).
     """
     predictor = StereoPredictor(model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode,
-                                backend=backend, optimize=optimize)
+                                backend=backend, optimize=optimize, max_megapixels=max_megapixels)
     return predictor.predict(left, right, **options)
