@@ -20,7 +20,11 @@ one warm-up pass; the time is the median of ``--repeats`` passes. Variants:
 * ``onnxruntime`` (when it is installed): the eager network exported with :func:`sg_stereo.export.to_onnx`
   at that size and run by ONNX Runtime on the CPU (export time not counted).
 
-Printed per backbone and size: time, ratio to ``eager``, peak RSS, and the max |disparity - eager| in px.
+Printed per backbone and size: time, ratio to ``eager``, the forward's GFLOP (``benchmarks/flops.py``:
+convolutions, matrix products and correlation volumes; the optimised variants compute the same network, so
+they share their eager variant's count), the GFLOP/s reached and its fraction of the machine's practical
+fp32 peak (the better of a 4096x4096 GEMM and a channels-last 32->32 3x3x3 Conv3d through torch, measured
+at the start of the run with the same threads), peak RSS, and the max |disparity - eager| in px.
 """
 
 from __future__ import annotations
@@ -69,6 +73,19 @@ def build(backbone: str, variant: str, iters: int):
     else:
         model = from_official(backbone, reference_state_dict(backbone), **kwargs)
     return model.eval()
+
+
+def count_worker(args: argparse.Namespace) -> None:
+    """Print the FLOPs of one forward of ``args.variant``'s network (``eager`` or ``sg-eager``) at ``args.size``."""
+    import torch
+
+    from flops import count_flops
+
+    model = build(args.backbone, args.variant, args.iters)
+    h, w = args.size
+    scale = 255.0 if model.config.normalization == "0-255" else 1.0
+    x = torch.rand(1, 3, h, w) * scale
+    print(json.dumps(count_flops(model, x, x)))
 
 
 def worker(args: argparse.Namespace) -> None:
@@ -158,6 +175,15 @@ def measure(backbone: str, size: tuple[int, int], variant: str, args: argparse.N
     return result
 
 
+def count(backbone: str, size: tuple[int, int], variant: str, args: argparse.Namespace) -> dict:
+    cmd = [sys.executable, __file__, "--worker", "--count", "--backbone", backbone, "--variant", variant, "--size",
+           f"{size[0]}x{size[1]}", "--iters", str(args.iters)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    if proc.returncode:
+        return {}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="one small size, one repeat")
@@ -171,13 +197,15 @@ def main(argv=None) -> int:
     p.add_argument("--variants", nargs="+", default=None, help="measure only these variants (eager is always measured)")
     # worker mode (one measurement per process)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--count", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--backbone", help=argparse.SUPPRESS)
     p.add_argument("--variant", help=argparse.SUPPRESS)
     p.add_argument("--size", type=parse_size, help=argparse.SUPPRESS)
     p.add_argument("--save", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
-        worker(args)
+        sys.path.insert(0, str(REPO / "benchmarks"))
+        count_worker(args) if args.count else worker(args)
         return 0
 
     import numpy as np
@@ -194,29 +222,43 @@ def main(argv=None) -> int:
         pass
     if args.variants:
         variants = ["eager"] + [v for v in variants if v in args.variants and v != "eager"]
-    print(f"# inference speed: batch 1, {args.threads} threads, median of {args.repeats} after a warm-up, "
-          f"IGEV {args.iters} iterations; native bf16: {cpu_has_native_bf16()}")
-    print("| backbone | size | variant | time (s) | x eager | peak RSS (GB) | max abs d-disp to eager (px) |")
-    print("|---|---|---|---|---|---|---|")
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    from flops import machine_peak
+
+    from sg_stereo.cpu import cpu_flags, cpu_info
+
+    peak = machine_peak(args.threads)
+    isa = "AVX-512" if "avx512f" in cpu_flags() else ("AVX2" if "avx2" in cpu_flags() else "no AVX2")
+    print(f"# inference speed: {cpu_info()[0]} ({isa}), batch 1, {args.threads} threads, median of {args.repeats} "
+          f"after a warm-up, IGEV {args.iters} iterations; native bf16: {cpu_has_native_bf16()}")
+    print(f"# practical fp32 peak at {args.threads} threads: 4096^2 GEMM {peak['gemm'] / 1e9:.1f} GFLOP/s, channels-last "
+          f"Conv3d 32->32 3x3x3 on [1, 32, 48, 64, 128] {peak['conv3d'] / 1e9:.1f} GFLOP/s")
+    print("| backbone | size | variant | time (s) | x eager | GFLOP | GFLOP/s | of peak | peak RSS (GB) | "
+          "max abs d-disp to eager (px) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     summary = []
     with tempfile.TemporaryDirectory() as tmp:
         for backbone in args.backbones:
             for size in sizes:
                 if backbone == "psmnet" and min(size) < 256:
                     size = (max(size[0], 256), max(size[1], 256))
+                counts = {base: count(backbone, size, base, args).get("total") for base in ("eager", "sg-eager")
+                          if any(v == base or v.startswith(base.replace("eager", "")) for v in variants)}
                 results = {v: measure(backbone, size, v, args, Path(tmp)) for v in variants}
                 eager = results["eager"]
                 reference = np.load(eager["save"]) if "save" in eager else None
                 for v, r in results.items():
                     if "error" in r:
-                        print(f"| {backbone} | {size[0]}x{size[1]} | {v} | failed: {r['error']} | | | |")
+                        print(f"| {backbone} | {size[0]}x{size[1]} | {v} | failed: {r['error']} | | | | | | |")
                         continue
                     ratio = r["median"] / eager["median"] if "median" in eager else float("nan")
                     diff = "" if v.startswith("sg-") or reference is None else f"{np.abs(np.load(r['save']) - reference).max():.2e}"
-                    print(f"| {backbone} | {size[0]}x{size[1]} | {v} | {r['median']:.2f} | {ratio:.2f} | {r['peak_gb']:.2f} | {diff} |",
-                          flush=True)
+                    flop = counts.get("sg-eager" if v.startswith("sg-") else "eager")
+                    rate = "" if not flop else f"{flop / r['median'] / 1e9:.1f} | {flop / r['median'] / peak['peak']:.0%}"
+                    print(f"| {backbone} | {size[0]}x{size[1]} | {v} | {r['median']:.2f} | {ratio:.2f} | "
+                          f"{'' if not flop else f'{flop / 1e9:.0f}'} | {rate or ' | '} | {r['peak_gb']:.2f} | {diff} |", flush=True)
                     summary.append({"backbone": backbone, "size": size, "variant": v, "seconds": r["median"],
-                                    "ratio": ratio, "peak_gb": r["peak_gb"]})
+                                    "ratio": ratio, "peak_gb": r["peak_gb"], "flops": flop})
     if len(sizes) > 1:
         print("\n## largest image in 16 GB (peak RSS linear in the pixel count, fitted on the sizes above)")
         for backbone in args.backbones:
