@@ -4,6 +4,7 @@
     python benchmarks/middlebury_motorcycle.py --model path/to/save_pretrained_dir --repeats 3
     python benchmarks/middlebury_motorcycle.py --json motorcycle.json --figure docs/motorcycle_predict.png
     python benchmarks/middlebury_motorcycle.py --scale 0.5 --threads 1        # half resolution, one thread
+    python benchmarks/middlebury_motorcycle.py --lr-check --lr-figure docs/lr_check_motorcycle.png
 
 The pair is ``skimage.data.stereo_motorcycle()``: 500x741 RGB, ground-truth disparities of about 7..60 px,
 non-finite where there is none (about 7 % of the pixels, mostly occlusions). Two methods run on it:
@@ -239,6 +240,66 @@ def make_figure(left: np.ndarray, gt: np.ndarray, preds: dict[str, np.ndarray], 
 # ============================================================================================
 # Report
 # ============================================================================================
+def mask_report(pred: np.ndarray, uncertainty: np.ndarray, valid: np.ndarray, gt: np.ndarray,
+                fractions: int = 20) -> dict:
+    """How good the left-right mask ``valid`` is, over the pixels with ground truth.
+
+    ``kept``/``rejected``: EPE and bad-3 (%) of the pixels the mask keeps and rejects, and the share kept;
+    ``by_uncertainty``: bad-3 when the same share is kept by lowest uncertainty instead; ``oracle``: by
+    lowest error; ``auroc``: how well the uncertainty ranks the rejected pixels above the kept ones (0.5
+    chance, 1 perfect); ``curve``: bad-3 of the pixels left after removing the ``f`` most uncertain (and,
+    for the oracle, the ``f`` worst), ``f`` in ``fractions`` even steps (a sparsification curve)."""
+    m = np.isfinite(gt)
+    err, unc, ok = np.abs(pred - gt)[m], uncertainty[m], valid[m]
+    bad = err > 3
+    share = float(ok.mean())
+    n_keep = max(1, int(round(share * err.size)))
+
+    def bad3(keep_idx: np.ndarray) -> float:
+        return float(bad[keep_idx].mean() * 100)
+
+    by_unc, by_err = np.argsort(unc, kind="stable"), np.argsort(err, kind="stable")
+    order = np.argsort(np.argsort(unc, kind="stable"))  # ranks
+    n_pos, n_neg = int((~ok).sum()), int(ok.sum())
+    auroc = float((order[~ok].sum() - n_pos * (n_pos - 1) / 2) / (n_pos * n_neg)) if n_pos and n_neg else float("nan")
+    curve = []
+    for k in range(fractions):
+        f = k / fractions
+        left = max(1, int(round((1 - f) * err.size)))
+        curve.append({"removed": f, "uncertainty": bad3(by_unc[:left]), "oracle": bad3(by_err[:left])})
+    return {"share_kept": share,
+            "kept": {"epe": float(err[ok].mean()), "bad3": float(bad[ok].mean() * 100)},
+            "rejected": {"epe": float(err[~ok].mean()) if n_pos else float("nan"),
+                         "bad3": float(bad[~ok].mean() * 100) if n_pos else float("nan")},
+            "all": {"epe": float(err.mean()), "bad3": float(bad.mean() * 100)},
+            "by_uncertainty": {"bad3": bad3(by_unc[:n_keep])}, "oracle": {"bad3": bad3(by_err[:n_keep])},
+            "auroc": auroc, "curve": curve}
+
+
+def mask_figure(report: dict, path: Path) -> None:
+    """The sparsification curves (uncertainty, oracle) with the left-right mask as one point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), dpi=110)
+    removed = [c["removed"] * 100 for c in report["curve"]]
+    ax.plot(removed, [c["uncertainty"] for c in report["curve"]], label="remove the most uncertain first")
+    ax.plot(removed, [c["oracle"] for c in report["curve"]], "--", label="oracle (remove the worst first)")
+    ax.plot([100 * (1 - report["share_kept"])], [report["kept"]["bad3"]], "o", color="C3",
+            label=f"left-right check (AUROC of uncertainty {report['auroc']:.2f})")
+    ax.set_xlabel("pixels removed (%)")
+    ax.set_ylabel("bad-3 of the rest (%)")
+    ax.set_title("Motorcycle: validity mask against uncertainty", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def markdown_table(results: dict[str, dict]) -> str:
     head = ["method"] + [METRIC_HEADERS[k] for k in METRICS] + ["time (s)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
@@ -259,6 +320,10 @@ def parse_args(argv):
     p.add_argument("--scale", type=float, default=1.0, help="resize the pair (and its disparities) by this factor (default 1)")
     p.add_argument("--bf16", action="store_true",
                    help="also run our model in bfloat16 (row 'ours-bf16', its disparities compared with float32's)")
+    p.add_argument("--lr-check", action="store_true",
+                   help="also score the left-right validity mask (predict(lr_check=True)): share kept, bad-3 of the kept "
+                        "pixels, against keeping the same share by uncertainty")
+    p.add_argument("--lr-figure", type=Path, default=None, help="with --lr-check: write the sparsification plot here")
     p.add_argument("--json", type=Path, default=None, help="write the numbers to this JSON file")
     p.add_argument("--figure", type=Path, default=None, help="write the comparison PNG here")
     args = p.parse_args(argv)
@@ -332,6 +397,18 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
           f"model {model} on {predictor.device}; {torch.get_num_threads()} threads; median of {args.repeats} after a warm-up")
     print()
     print(markdown_table(results))
+    lr = None
+    if args.lr_check:
+        checked = predictor.predict(left, right, lr_check=True)
+        lr = mask_report(checked.disparity, checked.uncertainty, checked.valid, gt)
+        print(f"\nleft-right check (threshold 1 px): keeps {lr['share_kept'] * 100:.1f} % of the pixels with ground truth; "
+              f"kept EPE {lr['kept']['epe']:.2f} px, bad-3 {lr['kept']['bad3']:.2f} % (all: {lr['all']['bad3']:.2f} %, "
+              f"rejected: {lr['rejected']['bad3']:.2f} %); the same share kept by lowest uncertainty: bad-3 "
+              f"{lr['by_uncertainty']['bad3']:.2f} %, by lowest error (oracle): {lr['oracle']['bad3']:.2f} %; AUROC of the "
+              f"uncertainty for the rejected pixels {lr['auroc']:.3f}")
+        if args.lr_figure is not None:
+            mask_figure(lr, args.lr_figure)
+            print(f"wrote {args.lr_figure}")
 
     if args.json is not None:
         report = {
@@ -344,6 +421,7 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
             "threads": torch.get_num_threads(),
             "repeats": args.repeats,
             "methods": results,
+            "lr_check": lr,
             "sgbm_params": {k: (v if k != "mode" else "MODE_SGBM_3WAY") for k, v in params.items()},
         }
         args.json.parent.mkdir(parents=True, exist_ok=True)

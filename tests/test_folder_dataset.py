@@ -4,6 +4,7 @@ strict pairing errors), a tiny training run through the loop and ``sg-stereo eva
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -134,16 +135,16 @@ def _break(root: Path, how: str) -> str:
         (root / "valid").mkdir()
         cv2.imwrite(str(root / "valid" / "pair_00.png"), np.full((H, W), 255, np.uint8))
         return "left/pair_01.png: no validity mask"
-    if how == "no disparity folder":
-        for p in (root / "disparity").iterdir():
+    if how == "no right folder":
+        for p in (root / "right").iterdir():
             p.unlink()
-        (root / "disparity").rmdir()
-        return "disparity: missing folder"
+        (root / "right").rmdir()
+        return "right: missing folder"
     raise AssertionError(how)
 
 
 BREAKAGES = ("right missing", "left missing", "disparity missing", "two disparities", "orphan disparity",
-             "right size", "disparity size", "mask missing", "no disparity folder")
+             "right size", "disparity size", "mask missing", "no right folder")
 
 
 @pytest.mark.parametrize("how", BREAKAGES)
@@ -153,6 +154,23 @@ def test_strict_pairing_errors_name_the_file(tmp_path, how):
     with pytest.raises(StereoDataError) as info:
         load_folder(tmp_path)
     assert fragment in str(info.value), str(info.value)
+
+
+def test_a_folder_without_disparities_is_unlabeled(tmp_path):
+    """No disparity/ folder: the images only (fine-tuning without ground truth); masks are then ignored."""
+    from sg_stereo.data.loaders.folder import folder_is_labelled
+
+    make_folder(tmp_path, n=3)
+    assert folder_is_labelled(tmp_path)
+    shutil.rmtree(tmp_path / "disparity")
+    assert not folder_is_labelled(tmp_path)
+    ds = load_folder(tmp_path, "all")
+    sample = ds[0]
+    assert "disparity" not in sample and "valid" not in sample
+    assert sample["left"].shape == sample["right"].shape
+    (tmp_path / "right" / "pair_02.png").unlink()
+    with pytest.raises(StereoDataError, match="left/pair_02.png: no right image"):
+        load_folder(tmp_path, "all")
 
 
 # ============================================================================================

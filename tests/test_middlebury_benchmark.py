@@ -171,3 +171,21 @@ def test_figure_shrinks_to_fit_the_size_budget():
     assert fig.shape == (60 + mm.TITLE_H, 5 * 80 + 4 * mm.GAP, 3)
     small, used = mm.encode_figure(left, gt, preds, results, panel_scale=1.0, max_bytes=len(png) // 2)
     assert used < 1.0 and len(small) < len(png)
+
+
+def test_mask_report_by_hand():
+    """Four pixels with ground truth (one without): errors 0, 1, 5, 10; the mask keeps the first two."""
+    gt = np.array([[10.0, 10.0, 10.0, 10.0, np.nan]])
+    pred = np.array([[10.0, 11.0, 15.0, 20.0, 0.0]])
+    unc = np.array([[0.1, 0.3, 0.2, 0.9, 5.0]])
+    valid = np.array([[True, True, False, False, True]])
+    r = mm.mask_report(pred, unc, valid, gt, fractions=4)
+    assert r["share_kept"] == 0.5
+    assert r["kept"] == {"epe": 0.5, "bad3": 0.0} and r["rejected"] == {"epe": 7.5, "bad3": 100.0}
+    assert r["all"]["bad3"] == 50.0
+    # keeping two by uncertainty keeps the errors 0 and 5 (uncertainties 0.1, 0.2): bad-3 50 %
+    assert r["by_uncertainty"]["bad3"] == 50.0 and r["oracle"]["bad3"] == 0.0
+    # rejected uncertainties {0.2, 0.9} against kept {0.1, 0.3}: 3 of the 4 pairs ranked right
+    assert r["auroc"] == 0.75
+    assert [c["removed"] for c in r["curve"]] == [0.0, 0.25, 0.5, 0.75]
+    assert r["curve"][1]["uncertainty"] == pytest.approx(100 / 3)  # the 0.9 pixel removed: errors 0, 1, 5 left

@@ -10,6 +10,15 @@ writes ``predictions/left_disp.pfm`` (float32 disparity), ``left_disp.png`` (KIT
 also ``left_uncertainty.pfm`` and ``left_uncertainty_color.png``; with ``--focal`` and
 ``--baseline`` also ``left_depth.pfm`` (``focal * baseline / d``, inf where ``d <= 0``).
 
+Your own camera: ``--rectify calib.yaml`` rectifies each pair first with a calibration (OpenCV YAML/XML
+with ``K1, D1, K2, D2, R, T``; KITTI ``calib_cam_to_cam.txt``; Middlebury ``calib.txt``), ``--rectify auto``
+from feature matches; the outputs are then in the rectified left view, and ``LEFT_rect_left.png`` /
+``LEFT_rect_right.png`` show the rectified pair. From a calibration, ``--ply`` and depth take the
+rectified focal length and baseline (the unit of ``T``) unless given. ``--lr-check`` runs the mirrored,
+swapped pair too and keeps the pixels whose two disparities agree within ``--lr-threshold`` px: the
+others are 0 in ``LEFT_disp.png`` (KITTI's invalid), ``inf`` in ``LEFT_disp.pfm`` (Middlebury's unknown)
+and left out of the point cloud; ``LEFT_valid.png`` is the mask (255 kept, 0 rejected).
+
 ``--model`` may also be an ``.onnx`` file of ``sg-stereo export``: the network then runs in ONNX Runtime.
 
 Point clouds: ``--ply`` writes ``left.ply`` (binary PLY, x y z in the unit of the baseline and the
@@ -63,6 +72,14 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "e.g. 0.5 keeps GwcNet-g under about 2.5 GB at any image size)")
     p.add_argument("--colormap", default="turbo", help="colour map of the coloured disparity (turbo, magma, ...)")
     p.add_argument("--max-color", type=float, default=None, help="disparity mapped to the last colour (default: 99th percentile per image)")
+    g = p.add_argument_group("your own camera")
+    g.add_argument("--rectify", default=None, metavar="CALIB|auto",
+                   help="rectify each pair first: a calibration file (OpenCV YAML/XML, KITTI calib_cam_to_cam.txt, "
+                        "Middlebury calib.txt) or 'auto' (from feature matches)")
+    g.add_argument("--lr-check", action="store_true",
+                   help="left-right consistency check: mark pixels whose left and right disparities disagree as invalid "
+                        "(twice the network time)")
+    g.add_argument("--lr-threshold", type=float, default=None, help="largest accepted left-right difference, px (default 1)")
     g = p.add_argument_group("point clouds")
     g.add_argument("--ply", action="store_true", help="also write a coloured point cloud LEFT.ply")
     g.add_argument("--calib", default=None, help="a Middlebury calib.txt (cam0, doffs, baseline in mm)")
@@ -73,6 +90,19 @@ def parse_args(argv=None) -> argparse.Namespace:
     g.add_argument("--doffs", type=float, default=None, help="x-difference of the principal points, px (Middlebury; default 0)")
     g.add_argument("--max-depth", type=float, default=None, help="drop points farther than this (unit of the baseline)")
     args = p.parse_args(argv)
+    if args.lr_threshold is not None:
+        if not args.lr_check:
+            p.error("--lr-threshold needs --lr-check")
+        if not (math.isfinite(args.lr_threshold) and args.lr_threshold > 0):
+            p.error(f"--lr-threshold must be a positive number, got {args.lr_threshold:g}")
+    args.rig = None
+    if args.rectify is not None and args.rectify != "auto":
+        from ..rectify import load_calibration
+
+        try:
+            args.rig = load_calibration(args.rectify)
+        except (ValueError, TypeError) as exc:
+            raise UsageError(f"--rectify {exc}") from None
     if not args.ply:
         for name in ("calib", "fx", "fy", "cx", "cy", "doffs", "max_depth"):
             if getattr(args, name) is not None:
@@ -89,8 +119,7 @@ def parse_args(argv=None) -> argparse.Namespace:
             p.error(f"--{name} must be a finite number, got {value:g}")
     if args.batch_size < 1:
         p.error(f"--batch-size must be at least 1, got {args.batch_size}")
-    if args.ply:
-        args.camera = camera_parameters(args)
+    args.camera = camera_parameters(args) if args.ply else None
     return args
 
 
@@ -113,7 +142,10 @@ def camera_parameters(args: argparse.Namespace) -> dict:
     if camera["fy"] is None or args.fx is not None and args.fy is None and args.calib is None:
         camera["fy"] = camera["fx"]
     if camera["fx"] is None or camera["baseline"] is None:
-        raise UsageError("--ply needs --calib, or --fx (or --focal) and --baseline")
+        if getattr(args, "rig", None) is not None and all(v is None for v in (fx, args.baseline, args.fy, args.cx, args.cy)):
+            camera = None  # the rectified calibration of each pair (PredictionResult.point_cloud)
+        else:
+            raise UsageError("--ply needs --calib, --rectify with a calibration file, or --fx (or --focal) and --baseline")
     try:
         import plyfile  # noqa: F401
     except ImportError:
@@ -189,14 +221,26 @@ def output_folder(output: str) -> Path:
 
 
 def write_outputs(result, stem: str, out: Path, uncertainty: bool, colormap: str, camera: dict | None = None,
-                  max_depth: float | None = None) -> list[Path]:
+                  max_depth: float | None = None, ply: bool = False) -> list[Path]:
     from sg_stereo.data.formats import write_image, write_kitti_disparity, write_pfm
     from sg_stereo.inference import colorize
 
+    import numpy as np
+
     written = [out / f"{stem}_disp.pfm", out / f"{stem}_disp.png", out / f"{stem}_disp_color.png"]
-    write_pfm(written[0], result.disparity)
-    write_kitti_disparity(written[1], result.disparity)
+    disparity = result.disparity
+    if result.valid is not None:
+        disparity = np.where(result.valid, disparity, np.float32(np.inf))
+    write_pfm(written[0], disparity)
+    write_kitti_disparity(written[1], np.where(np.isfinite(disparity), disparity, 0))
     write_image(written[2], result.colored)
+    if result.valid is not None:
+        written.append(out / f"{stem}_valid.png")
+        write_image(written[-1], result.valid.astype(np.uint8) * 255)
+    if result.rectification is not None:
+        written += [out / f"{stem}_rect_left.png", out / f"{stem}_rect_right.png"]
+        write_image(written[-2], result.rectification.left)
+        write_image(written[-1], result.rectification.right)
     if uncertainty:
         written += [out / f"{stem}_uncertainty.pfm", out / f"{stem}_uncertainty_color.png"]
         write_pfm(written[-2], result.uncertainty)
@@ -204,6 +248,8 @@ def write_outputs(result, stem: str, out: Path, uncertainty: bool, colormap: str
     if result.depth is not None:
         written.append(out / f"{stem}_depth.pfm")
         write_pfm(written[-1], result.depth)
+    if camera is None and ply:
+        written.append(result.point_cloud(max_depth=max_depth).write_ply(out / f"{stem}.ply"))
     if camera is not None:
         h, w = result.size
         cx = (w - 1) / 2.0 if camera["cx"] is None else camera["cx"]
@@ -255,7 +301,11 @@ def predict_pairs(predictor, pairs, args, out: Path, folder: bool) -> list[tuple
         "baseline": args.baseline if args.focal is not None else None,
         "colormap": args.colormap,
         "color_range": None if args.max_color is None else (0.0, args.max_color),
+        "rectify": getattr(args, "rig", None) or getattr(args, "rectify", None),
+        "lr_check": bool(getattr(args, "lr_check", False)),
     }
+    if getattr(args, "lr_threshold", None) is not None:
+        options["lr_threshold"] = args.lr_threshold
     failed: list[tuple[Path, Path, str]] = []
     bar = tqdm(total=len(pairs), unit="pair", disable=not folder)
     for start in range(0, len(pairs), args.batch_size):
@@ -280,7 +330,7 @@ def predict_pairs(predictor, pairs, args, out: Path, folder: bool) -> list[tuple
         for group, group_results in zip(groups, results):
             for (left, *_), result in zip(group, group_results):
                 written = write_outputs(result, left.stem, out, args.uncertainty, args.colormap,
-                                        getattr(args, "camera", None), args.max_depth)
+                                        getattr(args, "camera", None), args.max_depth, getattr(args, "ply", False))
                 if not folder:
                     for path in written:
                         print(path)

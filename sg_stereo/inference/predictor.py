@@ -18,6 +18,7 @@ from ..image_processing import Padding, StereoImageProcessor
 from ..modeling_sg import SGStereoModel
 from ..optimization import auto_dtype, optimize_for_inference
 from ..ops import uncertainty as distribution_std
+from .consistency import DEFAULT_LR_THRESHOLD, left_right_check, right_view_input
 from .images import ImageInput, check_value_range, load_pair, split_images
 from .tiling import DEFAULT_OVERLAP, Tile, plan_tiles, predict_tiled, tile_pixels
 from .visualize import OutputOptions, PredictionResult, make_prediction_result
@@ -286,6 +287,9 @@ class StereoPredictor:
         colormap: str = "turbo",
         color_range: tuple[float, float] | None = None,
         batch_size: int | None = None,
+        rectify: Any = None,
+        lr_check: bool = False,
+        lr_threshold: float = DEFAULT_LR_THRESHOLD,
     ) -> PredictionResult | list[PredictionResult]:
         """Predict the disparity of one pair, or of lists of pairs.
 
@@ -296,6 +300,15 @@ class StereoPredictor:
             colormap: colour map of ``colored`` (:data:`COLORMAPS`).
             color_range: ``(vmin, vmax)`` of the colour map (default: 0 to the 99th percentile).
             batch_size: overrides the predictor's ``batch_size``.
+            rectify: rectify each pair first (:mod:`sg_stereo.rectify`): a calibration file (OpenCV YAML/XML,
+                KITTI ``calib_cam_to_cam.txt``, Middlebury ``calib.txt``) or :class:`~sg_stereo.rectify.StereoRig`,
+                or ``"auto"`` (from feature matches, no calibration). Every output is then in the rectified
+                left view (``result.rectification`` holds the rectified pair; ``result.left_image`` is the
+                rectified left view); from a calibration, depth uses the rectified focal length and baseline
+                unless ``focal_length``/``baseline`` are given.
+            lr_check: also run the mirrored, swapped pair and mark in ``result.valid`` the pixels whose left
+                and right disparities agree within ``lr_threshold`` px (:mod:`~sg_stereo.inference.consistency`;
+                twice the network time).
 
         Returns:
             A :class:`PredictionResult`, or a list of them (in input order) for list/batch inputs.
@@ -312,22 +325,36 @@ class StereoPredictor:
                 f"{len(lefts) if left_batch else 'one image'} left and {len(rights) if right_batch else 'one image'} right"
             )
         n = len(lefts)
+        if not isinstance(lr_check, bool):
+            raise TypeError(f"lr_check must be True or False, got {lr_check!r}")
+        if lr_check and not (isinstance(lr_threshold, (int, float)) and not isinstance(lr_threshold, bool) and lr_threshold > 0):
+            raise ValueError(f"lr_threshold must be a number > 0, got {lr_threshold!r}")
+        rectifications = self._check_rectify(rectify, n)
         per_pair = [options.with_depth(f, b) for f, b in zip(_per_item("focal_length", focal_length, n), _per_item("baseline", baseline, n))]
         # Consecutive pairs of equal size are batched (padding, and so the result, is then the same
         # as one pair at a time); images are loaded lazily, so long lists do not fill the memory.
         results: list[PredictionResult] = []
         batch: list[tuple[int, torch.Tensor, torch.Tensor]] = []
+        rectified: dict[int, Any] = {}
 
         def flush() -> None:
             lb = torch.stack([lt for _, lt, _ in batch]).to(self.device)
             rb = torch.stack([rt for _, _, rt in batch]).to(self.device)
             disp, unc = self.infer(lb, rb)
+            valid = None
+            if lr_check:
+                disp_right = self.infer(*right_view_input(lb, rb))[0].flip(-1)
+                valid = left_right_check(disp, disp_right, float(lr_threshold))
             for k, (i, lt, _) in enumerate(batch):
-                results.append(make_prediction_result(disp[k], unc[k], per_pair[i], lt))
+                results.append(make_prediction_result(disp[k], unc[k], per_pair[i], lt,
+                                                      None if valid is None else valid[k], rectified.pop(i, None)))
             batch.clear()
 
         for i in range(n):
             lt, rt = load_pair(lefts[i], rights[i], i if left_batch else None, value_range, checked=True)
+            if rectifications[i] is not None:
+                lt, rt, rectified[i], per_pair[i] = self._rectify(lt, rt, rectifications[i], per_pair[i],
+                                                                  focal_length is None)
             if batch and (batch[0][1].shape != lt.shape or len(batch) == bs):
                 flush()
             batch.append((i, lt, rt))
@@ -335,6 +362,46 @@ class StereoPredictor:
         return results if left_batch else results[0]
 
     __call__ = predict
+
+    @staticmethod
+    def _check_rectify(rectify: Any, n: int) -> list[Any]:
+        """``rectify`` per pair, each calibration file read once (its errors raised before any image is loaded)."""
+        if rectify is None:
+            return [None] * n
+        from ..rectify import StereoRig, load_calibration
+
+        if isinstance(rectify, (list, tuple)):
+            items = _per_item("rectify", list(rectify), n)
+        else:
+            items = [rectify] * n
+        loaded: dict[Any, Any] = {}
+        out = []
+        for item in items:
+            if item is None or (isinstance(item, str) and item == "auto") or isinstance(item, StereoRig):
+                out.append(item)
+            elif isinstance(item, (str, os.PathLike)):
+                if item not in loaded:
+                    loaded[item] = load_calibration(item)
+                out.append(loaded[item])
+            else:
+                raise TypeError(f"rectify must be None, 'auto', a calibration file or a StereoRig, got {type(item).__name__}")
+        return out
+
+    @staticmethod
+    def _rectify(left: torch.Tensor, right: torch.Tensor, how: Any, options: OutputOptions, default_depth: bool):
+        """The rectified pair as ``[3, H, W]`` 0..255 tensors, the :class:`~sg_stereo.rectify.RectifiedPair`
+        and the output options (depth from the rectified calibration when none was given)."""
+        from ..rectify import rectify
+
+        def image(t: torch.Tensor) -> np.ndarray:
+            return np.ascontiguousarray(t.permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy())
+
+        pair = rectify(image(left), image(right), how)
+        calib = pair.calibration
+        if default_depth and calib is not None and calib.doffs == 0 and options.depth is None:
+            options = options.with_depth(calib.fx, calib.baseline)
+        as_tensor = lambda a: torch.from_numpy(a).permute(2, 0, 1).float()  # noqa: E731
+        return as_tensor(pair.left), as_tensor(pair.right), pair, options
 
     def __repr__(self) -> str:
         if self.backend == "onnxruntime":
@@ -361,8 +428,8 @@ def predict(
     """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize,
     max_megapixels).predict(left, right, **options)``.
 
-    ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``
-    (see :meth:`StereoPredictor.predict`). ``model=None`` (default) uses the shipped default model
+    ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``, ``rectify``,
+    ``lr_check``, ``lr_threshold`` (see :meth:`StereoPredictor.predict`). ``model=None`` (default) uses the shipped default model
     (:mod:`sg_stereo.pretrained`). For many calls, build a :class:`StereoPredictor` once (a directory is
     loaded on every ``predict`` call).
     """

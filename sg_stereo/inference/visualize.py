@@ -54,7 +54,14 @@ class PredictionResult:
         depth: ``float32 [H, W]`` ``focal_length * baseline / disparity`` (``inf`` where
             ``disparity <= 0``), or ``None`` when ``focal_length`` / ``baseline`` were not given.
         left_image: ``uint8 [H, W, 3]`` RGB left image the prediction was made for (the colours of
-            :meth:`point_cloud`), or ``None`` when the result was built without it.
+            :meth:`point_cloud`), or ``None`` when the result was built without it. With ``rectify=`` it
+            is the *rectified* left view, the frame every map of the result is in.
+        valid: ``bool [H, W]`` from the left-right consistency check (``lr_check=True``,
+            :mod:`sg_stereo.inference.consistency`): True where the left and right views' disparities agree;
+            ``None`` without the check.
+        rectification: the :class:`~sg_stereo.rectify.RectifiedPair` the prediction was made on
+            (``rectify=``), with the rectified views and, from a calibration, the rectified intrinsics and
+            baseline; ``None`` for a pair predicted as given.
     """
 
     disparity: np.ndarray
@@ -62,19 +69,34 @@ class PredictionResult:
     colored: np.ndarray
     depth: np.ndarray | None = None
     left_image: np.ndarray | None = None
+    valid: np.ndarray | None = None
+    rectification: Any = None
 
-    def point_cloud(self, fx: float, fy: float, cx: float, cy: float, baseline: float, doffs: float = 0.0,
+    def point_cloud(self, fx: float | None = None, fy: float | None = None, cx: float | None = None,
+                    cy: float | None = None, baseline: float | None = None, doffs: float = 0.0,
                     max_depth: float | None = None):
         """The left view's 3D points: a :class:`~sg_stereo.inference.pointcloud.PointCloud` (``xyz`` float32
         ``[N, 3]`` in the unit of ``baseline``, ``rgb`` uint8 ``[N, 3]`` from :attr:`left_image`).
 
         ``Z = fx * baseline / (disparity + doffs)``, ``X = (u - cx) Z / fx``, ``Y = (v - cy) Z / fy`` (pixel
-        ``(u, v)`` = (column, row)); pixels with a non-finite disparity, ``disparity + doffs <= 0`` or
-        ``Z > max_depth`` are dropped, the others kept in row-major order. ``write_ply(path)`` saves it.
+        ``(u, v)`` = (column, row)); pixels with a non-finite disparity, ``disparity + doffs <= 0``,
+        ``Z > max_depth`` or, after a left-right check, ``valid`` False are dropped, the others kept in
+        row-major order. ``write_ply(path)`` saves it. Without ``fx`` (and the rest), the intrinsics,
+        baseline and ``doffs`` of a calibrated rectification (:attr:`rectification`) are used.
         """
         from .pointcloud import disparity_to_point_cloud
 
-        return disparity_to_point_cloud(self.disparity, fx, fy, cx, cy, baseline, doffs=doffs, max_depth=max_depth,
+        if fx is None:
+            calib = None if self.rectification is None else self.rectification.calibration
+            if calib is None:
+                raise ValueError("point_cloud needs fx, fy, cx, cy and baseline (the result has no calibrated "
+                                 "rectification to take them from)")
+            fx, fy, cx, cy, baseline, doffs = calib.fx, calib.fy, calib.cx, calib.cy, calib.baseline, calib.doffs
+        missing = [n for n, v in (("fy", fy), ("cx", cx), ("cy", cy), ("baseline", baseline)) if v is None]
+        if missing:
+            raise ValueError(f"point_cloud: {', '.join(missing)} missing (give fx, fy, cx, cy and baseline)")
+        disparity = self.disparity if self.valid is None else np.where(self.valid, self.disparity, np.nan)
+        return disparity_to_point_cloud(disparity, fx, fy, cx, cy, baseline, doffs=doffs, max_depth=max_depth,
                                         image=self.left_image)
 
     @property
@@ -83,8 +105,12 @@ class PredictionResult:
         return tuple(self.disparity.shape)  # type: ignore[return-value]
 
     def to_dict(self) -> dict[str, np.ndarray | None]:
-        """``{"disparity", "uncertainty", "colored", "depth"}`` (what the pipeline returns)."""
-        return {"disparity": self.disparity, "uncertainty": self.uncertainty, "colored": self.colored, "depth": self.depth}
+        """``{"disparity", "uncertainty", "colored", "depth"}`` (what the pipeline returns), and ``"valid"``
+        after a left-right check."""
+        out = {"disparity": self.disparity, "uncertainty": self.uncertainty, "colored": self.colored, "depth": self.depth}
+        if self.valid is not None:
+            out["valid"] = self.valid
+        return out
 
 
 # ============================================================================================
@@ -216,11 +242,15 @@ def _as_rgb_uint8(image: torch.Tensor | np.ndarray | None) -> np.ndarray | None:
 
 
 def make_prediction_result(disparity: torch.Tensor | np.ndarray, uncertainty: torch.Tensor | np.ndarray,
-                           options: OutputOptions, left_image: torch.Tensor | np.ndarray | None = None) -> PredictionResult:
+                           options: OutputOptions, left_image: torch.Tensor | np.ndarray | None = None,
+                           valid: torch.Tensor | np.ndarray | None = None, rectification: Any = None) -> PredictionResult:
     """The :class:`PredictionResult` of ``[H, W]`` CPU maps with checked options (``left_image``: 0..255,
-    ``[3, H, W]`` or ``[H, W, 3]``, kept as ``uint8 [H, W, 3]``)."""
+    ``[3, H, W]`` or ``[H, W, 3]``, kept as ``uint8 [H, W, 3]``; ``valid``: a bool mask)."""
     d, u = _as_float32(disparity), _as_float32(uncertainty)
     vmin, vmax = (None, None) if options.color_range is None else options.color_range
     colored = _apply_colormap(d, vmin, vmax, options.colormap)
     depth = None if options.depth is None else _depth(d, *options.depth)
-    return PredictionResult(disparity=d, uncertainty=u, colored=colored, depth=depth, left_image=_as_rgb_uint8(left_image))
+    if valid is not None:
+        valid = np.ascontiguousarray(valid.cpu().numpy() if isinstance(valid, torch.Tensor) else valid, dtype=bool)
+    return PredictionResult(disparity=d, uncertainty=u, colored=colored, depth=depth, left_image=_as_rgb_uint8(left_image),
+                            valid=valid, rectification=rectification)

@@ -75,6 +75,20 @@ RUN_MODEL_FIELDS = [
         "SG target width (bins) at step 0, decayed geometrically to --sigma over sigma_schedule_steps (a wide "
         "target first, the paper's sigma at the end); the saved model keeps --sigma"))),
     ("sigma_schedule_steps", int, field(default=0, metadata=_help("optimiser steps of the sigma_start -> sigma decay"))),
+    ("self_supervised", Optional[bool], field(default=None, metadata=_help(
+        "train without ground truth (sg_stereo.self_supervised: photometric reconstruction, occlusion masks, "
+        "edge-aware smoothness, SG on the starting model's confident pixels); default: on for a folder dataset "
+        "without disparity/. It fine-tunes a trained model: init_from (default: the shipped model), whose "
+        "SGConfig settings the run takes"))),
+    ("ssim_alpha", float, field(default=0.85, metadata=_help("self-supervised: SSIM share of the photometric error"))),
+    ("smoothness_weight", float, field(default=0.05, metadata=_help("self-supervised: weight of the edge-aware smoothness"))),
+    ("pseudo_label_weight", float, field(default=1.0, metadata=_help(
+        "self-supervised: weight of the SG loss on the starting model's confident pixels (0: off)"))),
+    ("pseudo_label_max_std", float, field(default=1.0, metadata=_help(
+        "self-supervised: pixels where the starting model's distribution has a smaller std (px) are pseudo-labelled"))),
+    ("automask", bool, field(default=True, metadata=_help(
+        "self-supervised: leave out pixels where the unwarped right image matches the left one better than the "
+        "warped one (textureless regions, far background)"))),
 ]
 
 
@@ -110,6 +124,19 @@ def _validate_model(self) -> None:
         raise ValueError(f"{g}.sigma_start and sigma_schedule_steps must be set together")
     if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
         _fail(g, "head_init_scale", "must be a finite number >= 0", self.head_init_scale)
+    self_supervised_settings(self)  # raises on a bad weight
+
+
+def self_supervised_settings(options: Any):
+    """The :class:`~sg_stereo.self_supervised.SelfSupervisedSettings` of a run's options."""
+    from ..self_supervised import SelfSupervisedSettings
+
+    try:
+        return SelfSupervisedSettings(float(options.ssim_alpha), float(options.smoothness_weight),
+                                      float(options.pseudo_label_weight), float(options.pseudo_label_max_std),
+                                      bool(options.automask))
+    except ValueError as error:
+        raise ValueError(f"TrainingConfig.{error}") from None
 
 
 ModelArguments = dataclasses.make_dataclass(

@@ -52,7 +52,7 @@ class StereoTrainingSet(torch.utils.data.Dataset):
     colour of a sample depend only on the seed, the epoch (``set_epoch``) and the sample index.
 
     Items: ``left``/``right`` ``float32 [3, h, w]`` (normalised), ``disparity`` ``float32 [h, w]``,
-    ``valid`` ``bool [h, w]`` and ``name``.
+    ``valid`` ``bool [h, w]`` (not for an unlabeled folder) and ``name``.
     """
 
     KEYS = ("left", "right", "disparity", "valid")
@@ -72,7 +72,7 @@ class StereoTrainingSet(torch.utils.data.Dataset):
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, index]))
         out = self.transform(sample, rng=rng)
         item = {"name": str(sample.get("name", index))}
-        item.update({k: out[k] for k in self.KEYS})
+        item.update({k: out[k] for k in self.KEYS if k in out})  # an unlabeled set has no disparity / valid
         return item
 
 

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ..self_supervised import self_supervised_loss
 from ..threads import torch_threads
 from .arguments import TrainingConfig
 from .checkpoints import push_model_to_hub
@@ -42,8 +43,13 @@ def _train(cfg: TrainingConfig) -> dict[str, Any]:
     while state.step < run.total_steps:
         for batch in run.batches():
             with acc.accumulate(model):
-                loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"],
-                             loss_settings=step_loss_settings(cfg, state.step)).loss
+                if run.self_supervised is not None:
+                    loss, parts = self_supervised_loss(model, batch["left"], batch["right"], run.self_supervised, run.teacher)
+                    if state.step % cfg.logging_every == 0 and acc.sync_gradients:
+                        run.run_log.log({"step": state.step, "event": "self_supervised", **parts})
+                else:
+                    loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"],
+                                 loss_settings=step_loss_settings(cfg, state.step)).loss
                 if cfg.detect_anomaly and not loss.isfinite().item():  # a host sync per step: only on request
                     raise FloatingPointError(f"non-finite training loss {loss.item()} at step {state.step}")
                 acc.backward(loss)

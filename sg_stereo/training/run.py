@@ -47,6 +47,8 @@ class Run:
     resume_from: Optional[Path]
     t_start: float
     resumed_step: Optional[int] = None  # the checkpoint's step (None: a fresh start)
+    self_supervised: Any = None  # SelfSupervisedSettings of a run without ground truth (None: supervised)
+    teacher: Any = None  # the frozen starting model of a self-supervised run (its pseudo-labels)
     last_summary: Optional[dict] = None  # every mask of the latest evaluation
     last_loss: float = float("nan")
     seen_names: list = field(default_factory=list)  # the first samples of this process (ranks.json)
@@ -159,10 +161,55 @@ def _resume_target(cfg: TrainingConfig, accelerator) -> Optional[Path]:
     return resume_from
 
 
+def resolve_self_supervision(cfg: TrainingConfig) -> bool:
+    """Whether the run trains without ground truth (``self_supervised``; by default when a folder dataset has
+    no ``disparity/``). Such a run fine-tunes: ``init_from`` defaults to the shipped model, and the SGConfig
+    fields are set to the starting model's (a warning names any that the options had otherwise)."""
+    from ..data.loaders.folder import folder_is_labelled
+
+    labelled = not (cfg.dataset == "folder" and cfg.data_root and not folder_is_labelled(cfg.data_root))
+    mode = (not labelled) if cfg.self_supervised is None else bool(cfg.self_supervised)
+    if not labelled and not mode:
+        from ..data.formats import StereoDataError
+
+        raise StereoDataError(f"{cfg.data_root}: the folder has no disparity/ (no ground truth); train it with "
+                         "self_supervised (the default for such a folder) or add disparity/")
+    if not mode:
+        return False
+    if not cfg.init_from:
+        from ..pretrained import default_model_path
+
+        try:
+            cfg.init_from = default_model_path()
+        except FileNotFoundError as error:
+            raise FileNotFoundError(f"self-supervised training fine-tunes a trained model: give init_from ({error})") from None
+        logger.info("self-supervised: starting from the shipped model %s", cfg.init_from)
+    start = Path(cfg.init_from)
+    if start.is_dir() and (start / "config.json").is_file():
+        from ..configuration_sg import SGConfig
+        from .arguments import SG_CONFIG_FIELDS
+
+        own = SGConfig.from_pretrained(start).to_dict()
+        asked = cfg.sg_config().to_dict()
+        from .arguments import ModelArguments
+
+        defaults = ModelArguments()
+        # warn about the options that were set (not at their default) and that the starting model overrides
+        changed = [f"{name}={asked.get(name)!r} -> {own[name]!r}" for name in SG_CONFIG_FIELDS
+                   if name in own and getattr(cfg, name) != getattr(defaults, name) and asked.get(name) != own[name]]
+        for name in SG_CONFIG_FIELDS:
+            if name in own:
+                setattr(cfg, name, own[name])
+        if changed:
+            logger.warning("self-supervised: the model keeps the starting model's settings (%s)", ", ".join(changed))
+    return True
+
+
 def start_run(cfg: TrainingConfig) -> Run:
     """Validate ``cfg``, build every part of the run and restore the checkpoint to resume from."""
     from accelerate.utils import set_seed
 
+    self_supervised = resolve_self_supervision(cfg)
     cfg.validate()
     t_start = time.perf_counter()
     torch.autograd.set_detect_anomaly(cfg.detect_anomaly)
@@ -180,9 +227,20 @@ def start_run(cfg: TrainingConfig) -> Run:
     model_config = cfg.sg_config()
     train_set = training_set(cfg, model_config.normalization)
     eval_split = held_out_split(cfg)
+    if eval_split and "disparity" not in train_set.base.column_names:
+        logger.info("the training set has no ground truth: no held-out evaluation (score the result with sg-stereo evaluate)")
+        eval_split = None
     eval_set = held_out_set(cfg, eval_split, model_config.max_disp) if eval_split else None
     loader = training_loader(cfg, train_set, pin_memory=accelerator.device.type == "cuda")
     model = build_model(cfg)
+    settings, teacher = None, None
+    if self_supervised:
+        from .arguments import self_supervised_settings
+
+        settings = self_supervised_settings(cfg)
+        if settings.pseudo_label_weight > 0:  # the starting model, frozen (a resumed run reloads it from init_from)
+            teacher = build_model(cfg).to(accelerator.device).eval().requires_grad_(False)
+        logger.info("self-supervised objective: %s", settings)
     if cfg.channels_last:
         from ..optimization import use_channels_last
 
@@ -220,7 +278,8 @@ def start_run(cfg: TrainingConfig) -> Run:
               batches_per_epoch=batches_per_epoch,
               checkpoint_every=parse_interval(cfg.checkpoint_every, steps_per_epoch, "checkpoint_every"),
               eval_every=parse_interval(cfg.eval_every, steps_per_epoch, "eval_every"),
-              resume_from=resume_from, t_start=t_start, resumed_step=resumed_step)
+              resume_from=resume_from, t_start=t_start, resumed_step=resumed_step, self_supervised=settings,
+              teacher=teacher)
     run_log.log({"event": "start", "step": state.step, "resumed_from": str(resume_from) if resume_from else None,
                  "num_processes": accelerator.num_processes, "total_steps": total_steps, "steps_per_epoch": steps_per_epoch})
     return run

@@ -62,6 +62,11 @@ def _split_stems(root: Path, split: str, stems: Sequence[str]) -> list[str]:
     return [s for s in stems if s not in held_out]
 
 
+def folder_is_labelled(root: PathLike) -> bool:
+    """Whether a folder dataset has ground truth (a ``disparity/`` folder)."""
+    return (Path(root) / "disparity").is_dir()
+
+
 def load_folder(root: PathLike, split: str = "train", *, max_disp: Optional[float] = None, sparse: Optional[bool] = None,
                 transform: Optional[SampleTransform] = None, verify: bool = True) -> datasets.Dataset:
     """Your own stereo pairs, matched by file stem::
@@ -73,6 +78,9 @@ def load_folder(root: PathLike, split: str = "train", *, max_disp: Optional[floa
         root/valid/NAME.png        optional validity masks (nonzero = valid)
         root/splits/train.txt      optional lists of stems (one per line) of the "train" / "val" splits
         root/splits/val.txt
+
+    Without ``disparity/`` the set is *unlabeled*: its samples hold only the images (and ``name``), for
+    fine-tuning without ground truth (:mod:`sg_stereo.self_supervised`; ``sg-stereo train`` switches to it).
 
     Args:
         root: the folder.
@@ -91,30 +99,36 @@ def load_folder(root: PathLike, split: str = "train", *, max_disp: Optional[floa
     if not root.is_dir():
         raise StereoDataError(f"{root}: folder dataset root does not exist (expected left/, right/, disparity/)")
     dirs = {k: root / k for k in ("left", "right", "disparity", "valid")}
-    for key in ("left", "right", "disparity"):
+    for key in ("left", "right"):
         if not dirs[key].is_dir():
-            raise StereoDataError(f"{dirs[key]}: missing folder (a folder dataset holds left/, right/ and disparity/)")
+            raise StereoDataError(f"{dirs[key]}: missing folder (a folder dataset holds left/, right/ and, with "
+                                  "ground truth, disparity/)")
+    labelled = dirs["disparity"].is_dir()
     lefts = _stems(dirs["left"], FOLDER_IMAGE_SUFFIXES, "left image")
     if not lefts:
         raise StereoDataError(f"{dirs['left']}: no images ({', '.join(FOLDER_IMAGE_SUFFIXES)})")
     rights = _stems(dirs["right"], FOLDER_IMAGE_SUFFIXES, "right image")
-    disps = _stems(dirs["disparity"], FOLDER_DISPARITY_SUFFIXES, "disparity")
     _unpaired(lefts, rights, dirs["right"], "right image")
     _unpaired(rights, lefts, dirs["left"], "left image")
-    _unpaired(lefts, disps, dirs["disparity"], "disparity")
-    _unpaired(disps, lefts, dirs["left"], "left image")
+    disps: dict[str, Path] = {}
+    if labelled:
+        disps = _stems(dirs["disparity"], FOLDER_DISPARITY_SUFFIXES, "disparity")
+        _unpaired(lefts, disps, dirs["disparity"], "disparity")
+        _unpaired(disps, lefts, dirs["left"], "left image")
     masks: dict[str, Path] = {}
-    if dirs["valid"].is_dir():
+    if labelled and dirs["valid"].is_dir():
         masks = _stems(dirs["valid"], (".png",), "validity mask")
         _unpaired(lefts, masks, dirs["valid"], "validity mask")
         _unpaired(masks, lefts, dirs["left"], "left image")
     stems = _split_stems(root, split, sorted(lefts))
     rows: dict[str, list] = {"name": list(stems), "left": [str(lefts[s]) for s in stems],
-                             "right": [str(rights[s]) for s in stems], "disparity": [str(disps[s]) for s in stems]}
+                             "right": [str(rights[s]) for s in stems]}
+    if labelled:
+        rows["disparity"] = [str(disps[s]) for s in stems]
     if masks:
         rows["valid_mask"] = [str(masks[s]) for s in stems]
     if verify:
         _verify_sizes(rows)
     if sparse is None:
-        sparse = bool(masks) or any(p.lower().endswith(".png") for p in rows["disparity"])
+        sparse = bool(masks) or any(p.lower().endswith(".png") for p in rows.get("disparity", []))
     return _finish(rows, "folder", max_disp, sparse, transform, f"{root} (folder {split})")
