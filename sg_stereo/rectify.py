@@ -446,6 +446,33 @@ def _fit_rotations(pl: np.ndarray, pr: np.ndarray, w: int, h: int, iterations: i
     return params
 
 
+def _border_free_zoom(h1: np.ndarray, h2: np.ndarray, w: int, h: int, largest: float = 1.5) -> np.ndarray:
+    """The smallest zoom about the image centre (at most ``largest``) after which every output pixel of both
+    warped views comes from inside its source image (no black borders; ``alpha=0`` of ``cv2.stereoRectify``).
+    The warped images are convex, so checking the frame's corners suffices."""
+    corners = np.float64([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]])
+
+    def zoom(s: float) -> np.ndarray:
+        return np.array([[s, 0, (1 - s) * (w - 1) / 2], [0, s, (1 - s) * (h - 1) / 2], [0, 0, 1.0]])
+
+    def covered(s: float) -> bool:
+        for hm in (h1, h2):
+            src = _warp_points(np.linalg.inv(zoom(s) @ hm), corners)
+            if np.any(src < -0.5) or np.any(src[:, 0] > w - 0.5) or np.any(src[:, 1] > h - 0.5):
+                return False
+        return True
+
+    if covered(1.0):
+        return np.eye(3)
+    if not covered(largest):
+        return zoom(largest)
+    lo, hi = 1.0, largest
+    for _ in range(30):
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if covered(mid) else (mid, hi)
+    return zoom(hi)
+
+
 def rectify_uncalibrated(left: Any, right: Any, min_matches: int = MIN_MATCHES) -> RectifiedPair:
     """Rectify one pair without a calibration (see the module docstring).
 
@@ -453,7 +480,8 @@ def rectify_uncalibrated(left: Any, right: Any, min_matches: int = MIN_MATCHES) 
     Fusiello & Irsara (2008): the views are turned by two camera rotations (and one shared focal length,
     the principal point at the centre) chosen so that matched features land in the same row. Unlike
     ``cv2.stereoRectifyUncalibrated`` (Hartley's projective method, whose disparities are centred on 0 and
-    sheared), this keeps the disparities of a nearly rectified rig close to the true ones. Raises
+    sheared), this keeps the disparities of a nearly rectified rig close to the true ones. The views are
+    then zoomed about their centre just enough that no black border is left. Raises
     ``ValueError`` when fewer than ``min_matches`` matches agree with one epipolar geometry."""
     lt, rt = _check_pair(left, right)
     h, w = lt.shape[:2]
@@ -470,6 +498,8 @@ def rectify_uncalibrated(left: Any, right: Any, min_matches: int = MIN_MATCHES) 
     if np.median(_warp_points(h1, pl)[:, 0] - _warp_points(h2, pr)[:, 0]) < 0:
         raise ValueError("rectify='auto': the matched features have negative disparities: the images look swapped "
                          "(the left image must be the left camera's)")
+    zoom = _border_free_zoom(h1, h2, w, h)
+    h1, h2 = zoom @ h1, zoom @ h2
     views = [cv2.warpPerspective(im, hm, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
              for im, hm in ((lt, h1), (rt, h2))]
     rows = np.abs(_warp_points(h1, pl)[:, 1] - _warp_points(h2, pr)[:, 1])

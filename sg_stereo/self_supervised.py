@@ -18,8 +18,9 @@ image. Per training pair (images in 0..1, every map ``[B, H, W]`` unless said):
   mean-normalised disparity ``d* = d / mean(d)``, weight ``smoothness_weight``: disparity may jump where the
   image has edges, not elsewhere;
 * **the SG loss on confident pixels** (optional, ``pseudo_label_weight``) -- the *starting* model, frozen,
-  predicts the pair; where its distribution's standard deviation is below ``pseudo_label_max_std`` px and
-  it passes the photometric check, its disparity is the target of the usual SG loss. This keeps the
+  predicts the pair; where its distribution's standard deviation is below ``pseudo_label_max_std`` px (3 by
+  default: with bins 4 px apart, the shipped model's sharpest distributions have a std of about 2 px), its
+  match is visible and it passes the automask, its disparity is the target of the usual SG loss. This keeps the
   fine-tuned model close to what it knew where it was sure, so a few hundred unlabeled steps do not wreck it.
 
 Every head of the network is supervised (``SGConfig.head_weights``, as in supervised training).
@@ -44,7 +45,7 @@ class SelfSupervisedSettings:
     ssim_alpha: float = 0.85
     smoothness_weight: float = 0.05
     pseudo_label_weight: float = 1.0
-    pseudo_label_max_std: float = 1.0
+    pseudo_label_max_std: float = 3.0
     automask: bool = True
 
     def __post_init__(self) -> None:

@@ -84,8 +84,10 @@ RUN_MODEL_FIELDS = [
     ("smoothness_weight", float, field(default=0.05, metadata=_help("self-supervised: weight of the edge-aware smoothness"))),
     ("pseudo_label_weight", float, field(default=1.0, metadata=_help(
         "self-supervised: weight of the SG loss on the starting model's confident pixels (0: off)"))),
-    ("pseudo_label_max_std", float, field(default=1.0, metadata=_help(
-        "self-supervised: pixels where the starting model's distribution has a smaller std (px) are pseudo-labelled"))),
+    ("pseudo_label_max_std", float, field(default=3.0, metadata=_help(
+        "self-supervised: pixels where the starting model's distribution has a smaller std (px) are pseudo-labelled "
+        "(the shipped model's std is 2 px at its sharpest: its bins are 4 px apart; 3 keeps about a fifth of a new "
+        "domain's pixels)"))),
     ("automask", bool, field(default=True, metadata=_help(
         "self-supervised: leave out pixels where the unwarped right image matches the left one better than the "
         "warped one (textureless regions, far background)"))),
