@@ -80,7 +80,12 @@ def main(argv=None) -> int:
     p.add_argument("--milestones", type=int, nargs="+", default=[0, 25, 50, 100])
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--smoothness-weight", type=float, default=None, help="default: the training default")
+    p.add_argument("--pseudo-label-weight", type=float, default=None, help="default: the training default")
+    p.add_argument("--pseudo-label-max-std", type=float, default=None, help="default: the training default")
     args = p.parse_args(argv)
+    objective = {k: getattr(args, k) for k in ("smoothness_weight", "pseudo_label_weight", "pseudo_label_max_std")
+                 if getattr(args, k) is not None}
 
     from sg_stereo.pretrained import default_model_path
     from sg_stereo.training import TrainingConfig, train
@@ -107,7 +112,7 @@ def main(argv=None) -> int:
                                  crop_size=tuple(args.crop_size), batch_size=args.batch_size, lr=args.lr,
                                  lr_schedule="constant", max_steps=step, output_dir=str(run_dir), resume="latest",
                                  checkpoint_every=str(min(25, step)), checkpoints_total_limit=1, threads=args.threads,
-                                 progress_bar=False, seed=args.seed, logging_every=5)
+                                 progress_bar=False, seed=args.seed, logging_every=5, **objective)
             t = time.perf_counter()
             train(cfg)
             print(f"trained to step {step} ({time.perf_counter() - t:.0f} s)", flush=True)
@@ -117,7 +122,8 @@ def main(argv=None) -> int:
         print(f"step {step}: " + ", ".join(f"{k} EPE {v['epe']:.3f} bad-3 {v['bad3']:.2f}" for k, v in curve[str(step)].items()),
               flush=True)
     print(f"\nself-supervised fine-tuning of {start_model} on {args.train_pairs} unlabeled version-3 pairs "
-          f"({h}x{w}, crops {args.crop_size[0]}x{args.crop_size[1]}, batch {args.batch_size}, lr {args.lr:g}); "
+          f"({h}x{w}, crops {args.crop_size[0]}x{args.crop_size[1]}, batch {args.batch_size}, lr {args.lr:g}"
+          f"{''.join(f', {k} {v:g}' for k, v in objective.items())}); "
           f"{time.perf_counter() - t0:.0f} s this call\n")
     print("| steps | v3 held-out EPE (px) | v3 bad-2 (%) | v3 bad-3 (%) | v2 held-out EPE (px) | v2 bad-3 (%) |")
     print("|---|---|---|---|---|---|")
