@@ -83,8 +83,10 @@ def main(argv=None) -> int:
     p.add_argument("--smoothness-weight", type=float, default=None, help="default: the training default")
     p.add_argument("--pseudo-label-weight", type=float, default=None, help="default: the training default")
     p.add_argument("--pseudo-label-max-std", type=float, default=None, help="default: the training default")
+    p.add_argument("--lr-consistency-weight", type=float, default=None, help="default: the training default")
     args = p.parse_args(argv)
-    objective = {k: getattr(args, k) for k in ("smoothness_weight", "pseudo_label_weight", "pseudo_label_max_std")
+    objective = {k: getattr(args, k) for k in ("smoothness_weight", "pseudo_label_weight", "pseudo_label_max_std",
+                                                    "lr_consistency_weight")
                  if getattr(args, k) is not None}
 
     from sg_stereo.pretrained import default_model_path

@@ -17,6 +17,11 @@ image. Per training pair (images in 0..1, every map ``[B, H, W]`` unless said):
 * **edge-aware smoothness** (:func:`smoothness`) -- ``|dx d*| exp(-|dx I|) + |dy d*| exp(-|dy I|)`` of the
   mean-normalised disparity ``d* = d / mean(d)``, weight ``smoothness_weight``: disparity may jump where the
   image has edges, not elsewhere;
+* **left-right consistency** (optional, ``lr_consistency_weight``) -- the mirrored, swapped pair
+  ``(flip(right), flip(left))`` goes through the network in the same batch, giving the right view's
+  disparity ``d_R`` (trained by the same photometric and smoothness terms), and ``|d_L(x) - d_R(x - d_L(x))|``
+  is penalised where the left pixel is visible: a foreground disparity smeared over an occluded strip of
+  background finds no partner in the right view, which sees that background (twice the compute);
 * **the SG loss on confident pixels** (optional, ``pseudo_label_weight``) -- the *starting* model, frozen,
   predicts the pair; where its distribution's standard deviation is below ``pseudo_label_max_std`` px (3 by
   default: with bins 4 px apart, the shipped model's sharpest distributions have a std of about 2 px), its
@@ -47,11 +52,12 @@ class SelfSupervisedSettings:
     pseudo_label_weight: float = 1.0
     pseudo_label_max_std: float = 3.0
     automask: bool = True
+    lr_consistency_weight: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.ssim_alpha <= 1:
             raise ValueError(f"ssim_alpha must be in [0, 1], got {self.ssim_alpha}")
-        for name in ("smoothness_weight", "pseudo_label_weight"):
+        for name in ("smoothness_weight", "pseudo_label_weight", "lr_consistency_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.pseudo_label_max_std > 0:
@@ -152,12 +158,21 @@ def self_supervised_loss(model: Any, left: torch.Tensor, right: torch.Tensor, se
                                          < photometric_error(left01, right01, settings.ssim_alpha))
             if not bool(confident.any()):
                 pseudo = None
+    b = left.shape[0]
+    both = settings.lr_consistency_weight > 0
+    if both:  # the mirrored, swapped pair is a stereo pair too: one forward for both views
+        left, right = torch.cat([left, right.flip(-1)]), torch.cat([right, left.flip(-1)])
+        left01, right01 = torch.cat([left01, right01.flip(-1)]), torch.cat([right01, left01.flip(-1)])
+        if pseudo is not None:
+            pseudo = torch.cat([pseudo, torch.zeros_like(pseudo)])
+            confident = torch.cat([confident, torch.zeros_like(confident)])
     out = model(left, right, disparity=pseudo, valid=confident) if pseudo is not None else model(left, right)
     heads = list(out.head_disparities or (out.disparity,))
     weights = list(config.head_weights) if len(config.head_weights) == len(heads) else [1.0] * len(heads)
     identity = photometric_error(left01, right01, settings.ssim_alpha) if settings.automask else None
     photometric = left.new_zeros(())
     smooth = left.new_zeros(())
+    consistency = left.new_zeros(())
     seen = 0.0
     for weight, d in zip(weights, heads):
         warped, _ = warp_right_to_left(right01, d)
@@ -167,10 +182,17 @@ def self_supervised_loss(model: Any, left: torch.Tensor, right: torch.Tensor, se
             mask = mask & (error.detach() < identity)
         photometric = photometric + weight * _masked_mean(error, mask.float())
         smooth = smooth + weight * smoothness(d, left01)
-        seen = float(mask.float().mean())
-    loss = photometric + settings.smoothness_weight * smooth
+        seen = float(mask[:b].float().mean())
+        if both:  # |d_L(x) - d_R(x - d_L(x))| where the left pixel is visible in the right view
+            d_left, d_right = d[:b], d[b:].flip(-1)
+            sampled, inside = warp_right_to_left(d_right[:, None], d_left)
+            keep = (visible_mask(d_left) & inside).float()
+            consistency = consistency + weight * _masked_mean((d_left - sampled[:, 0]).abs(), keep)
+    loss = photometric + settings.smoothness_weight * smooth + settings.lr_consistency_weight * consistency
     parts = {"photometric": float(photometric.detach()), "smoothness": float(smooth.detach()), "visible": seen}
+    if both:
+        parts["lr_consistency"] = float(consistency.detach())
     if pseudo is not None and out.loss is not None:
         loss = loss + settings.pseudo_label_weight * out.loss
-        parts.update(pseudo_label=float(out.loss.detach()), pseudo_labelled=float(confident.float().mean()))
+        parts.update(pseudo_label=float(out.loss.detach()), pseudo_labelled=float(confident[:b].float().mean()))
     return loss, parts

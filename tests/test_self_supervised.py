@@ -162,3 +162,17 @@ def test_the_shipped_model_is_the_default_start(unlabeled):
     assert cfg.backbone == "gwcnet-g" and cfg.max_disp == 96
     labelled = TrainingConfig(dataset="synthetic")
     assert not resolve_self_supervision(labelled) and labelled.init_from is None
+
+
+def test_the_left_right_consistency_term(unlabeled):
+    """Both views in one batch: the term is reported and has a gradient."""
+    from sg_stereo import SGStereoModel
+
+    student = SGStereoModel.from_pretrained(unlabeled / "start").train()
+    left, right = torch.randn(2, 3, 64, 128), torch.randn(2, 3, 64, 128)
+    loss, parts = self_supervised_loss(student, left, right, SelfSupervisedSettings(lr_consistency_weight=1.0))
+    assert parts["lr_consistency"] > 0 and 0 < parts["visible"] <= 1
+    loss.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in student.parameters())
+    with pytest.raises(ValueError, match="lr_consistency_weight must be >= 0"):
+        SelfSupervisedSettings(lr_consistency_weight=-1)

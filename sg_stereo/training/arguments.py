@@ -88,6 +88,9 @@ RUN_MODEL_FIELDS = [
         "self-supervised: pixels where the starting model's distribution has a smaller std (px) are pseudo-labelled "
         "(the shipped model's std is 2 px at its sharpest: its bins are 4 px apart; 3 keeps about a fifth of a new "
         "domain's pixels)"))),
+    ("lr_consistency_weight", float, field(default=0.0, metadata=_help(
+        "self-supervised: weight of the left-right consistency term (the mirrored pair in the same batch: twice "
+        "the compute; 0: off)"))),
     ("automask", bool, field(default=True, metadata=_help(
         "self-supervised: leave out pixels where the unwarped right image matches the left one better than the "
         "warped one (textureless regions, far background)"))),
@@ -136,7 +139,7 @@ def self_supervised_settings(options: Any):
     try:
         return SelfSupervisedSettings(float(options.ssim_alpha), float(options.smoothness_weight),
                                       float(options.pseudo_label_weight), float(options.pseudo_label_max_std),
-                                      bool(options.automask))
+                                      bool(options.automask), float(options.lr_consistency_weight))
     except ValueError as error:
         raise ValueError(f"TrainingConfig.{error}") from None
 
