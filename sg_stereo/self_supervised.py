@@ -48,8 +48,8 @@ class SelfSupervisedSettings:
     """The weights of the self-supervised objective (module docstring); the training options of the same names."""
 
     ssim_alpha: float = 0.85
-    smoothness_weight: float = 0.05
-    pseudo_label_weight: float = 1.0
+    smoothness_weight: float = 0.5
+    pseudo_label_weight: float = 4.0
     pseudo_label_max_std: float = 3.0
     automask: bool = True
     lr_consistency_weight: float = 0.0

@@ -81,8 +81,10 @@ RUN_MODEL_FIELDS = [
         "without disparity/. It fine-tunes a trained model: init_from (default: the shipped model), whose "
         "SGConfig settings the run takes"))),
     ("ssim_alpha", float, field(default=0.85, metadata=_help("self-supervised: SSIM share of the photometric error"))),
-    ("smoothness_weight", float, field(default=0.05, metadata=_help("self-supervised: weight of the edge-aware smoothness"))),
-    ("pseudo_label_weight", float, field(default=1.0, metadata=_help(
+    ("smoothness_weight", float, field(default=0.5, metadata=_help(
+        "self-supervised: weight of the edge-aware smoothness (0.5 and pseudo_label_weight 4 did best of the four "
+        "settings docs/own_camera.md compares)"))),
+    ("pseudo_label_weight", float, field(default=4.0, metadata=_help(
         "self-supervised: weight of the SG loss on the starting model's confident pixels (0: off)"))),
     ("pseudo_label_max_std", float, field(default=3.0, metadata=_help(
         "self-supervised: pixels where the starting model's distribution has a smaller std (px) are pseudo-labelled "
