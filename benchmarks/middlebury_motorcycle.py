@@ -248,32 +248,31 @@ def mask_report(pred: np.ndarray, uncertainty: np.ndarray, valid: np.ndarray, gt
     ``by_uncertainty``: bad-3 when the same share is kept by lowest uncertainty instead; ``oracle``: by
     lowest error; ``auroc``: how well the uncertainty ranks the rejected pixels above the kept ones (0.5
     chance, 1 perfect); ``curve``: bad-3 of the pixels left after removing the ``f`` most uncertain (and,
-    for the oracle, the ``f`` worst), ``f`` in ``fractions`` even steps (a sparsification curve)."""
+    for the oracle, the ``f`` worst), ``f`` in ``fractions`` even steps: :func:`sg_stereo.metrics.sparsification`
+    of the bad-3 indicator."""
+    from sg_stereo.metrics import sparsification
+
     m = np.isfinite(gt)
     err, unc, ok = np.abs(pred - gt)[m], uncertainty[m], valid[m]
-    bad = err > 3
+    bad = (err > 3).astype(np.float64)
     share = float(ok.mean())
-    n_keep = max(1, int(round(share * err.size)))
-
-    def bad3(keep_idx: np.ndarray) -> float:
-        return float(bad[keep_idx].mean() * 100)
-
-    by_unc, by_err = np.argsort(unc, kind="stable"), np.argsort(err, kind="stable")
-    order = np.argsort(np.argsort(unc, kind="stable"))  # ranks
     n_pos, n_neg = int((~ok).sum()), int(ok.sum())
+    order = np.argsort(np.argsort(unc, kind="stable"))  # ranks
     auroc = float((order[~ok].sum() - n_pos * (n_pos - 1) / 2) / (n_pos * n_neg)) if n_pos and n_neg else float("nan")
-    curve = []
-    for k in range(fractions):
-        f = k / fractions
-        left = max(1, int(round((1 - f) * err.size)))
-        curve.append({"removed": f, "uncertainty": bad3(by_unc[:left]), "oracle": bad3(by_err[:left])})
+    # bad-3 of the pixels left after removing the most uncertain (and, for the oracle, the worst) ones
+    steps = np.arange(fractions) / fractions
+    curve = sparsification(bad, unc, steps)
+    at_share = sparsification(bad, unc, [0.0, 1.0 - share]) if share < 1 else None
     return {"share_kept": share,
             "kept": {"epe": float(err[ok].mean()), "bad3": float(bad[ok].mean() * 100)},
             "rejected": {"epe": float(err[~ok].mean()) if n_pos else float("nan"),
                          "bad3": float(bad[~ok].mean() * 100) if n_pos else float("nan")},
             "all": {"epe": float(err.mean()), "bad3": float(bad.mean() * 100)},
-            "by_uncertainty": {"bad3": bad3(by_unc[:n_keep])}, "oracle": {"bad3": bad3(by_err[:n_keep])},
-            "auroc": auroc, "curve": curve}
+            "by_uncertainty": {"bad3": float(at_share["curve"][1] * 100) if at_share else float(bad.mean() * 100)},
+            "oracle": {"bad3": float(at_share["oracle"][1] * 100) if at_share else float(bad.mean() * 100)},
+            "auroc": auroc,
+            "curve": [{"removed": float(f), "uncertainty": float(c * 100), "oracle": float(o * 100)}
+                      for f, c, o in zip(steps, curve["curve"], curve["oracle"])]}
 
 
 def mask_figure(report: dict, path: Path) -> None:
