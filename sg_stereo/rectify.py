@@ -306,17 +306,15 @@ class RectifiedPair:
     extra: dict[str, Any] = field(default_factory=dict, repr=False)
 
 
-def _as_rgb_uint8(image: Any, what: str) -> np.ndarray:
-    import torch
-
+def _load_rgb_uint8(image: Any, what: str) -> np.ndarray:
     from .inference.images import load_image
+    from .inference.visualize import _as_rgb_uint8 as to_uint8
 
-    t = load_image(image, what)  # float32 [3, H, W] in 0..255, checked
-    return np.ascontiguousarray(t.permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy())
+    return to_uint8(load_image(image, what))  # float32 [3, H, W] in 0..255, checked -> uint8 [H, W, 3]
 
 
 def _check_pair(left: Any, right: Any) -> tuple[np.ndarray, np.ndarray]:
-    lt, rt = _as_rgb_uint8(left, "left"), _as_rgb_uint8(right, "right")
+    lt, rt = _load_rgb_uint8(left, "left"), _load_rgb_uint8(right, "right")
     if lt.shape != rt.shape:
         raise ValueError(f"left and right images differ in size: {lt.shape[1]}x{lt.shape[0]} and {rt.shape[1]}x{rt.shape[0]}")
     return lt, rt

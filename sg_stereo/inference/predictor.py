@@ -21,7 +21,7 @@ from ..ops import uncertainty as distribution_std
 from .consistency import DEFAULT_LR_THRESHOLD, left_right_check, right_view_input
 from .images import ImageInput, check_value_range, load_pair, split_images
 from .tiling import DEFAULT_OVERLAP, Tile, plan_tiles, predict_tiled, tile_pixels
-from .visualize import OutputOptions, PredictionResult, make_prediction_result
+from .visualize import OutputOptions, PredictionResult, _as_rgb_uint8, make_prediction_result
 
 __all__ = ["BACKENDS", "StereoPredictor", "predict"]
 
@@ -393,10 +393,7 @@ class StereoPredictor:
         and the output options (depth from the rectified calibration when none was given)."""
         from ..rectify import rectify
 
-        def image(t: torch.Tensor) -> np.ndarray:
-            return np.ascontiguousarray(t.permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy())
-
-        pair = rectify(image(left), image(right), how)
+        pair = rectify(_as_rgb_uint8(left), _as_rgb_uint8(right), how)
         calib = pair.calibration
         if default_depth and calib is not None and calib.doffs == 0 and options.depth is None:
             options = options.with_depth(calib.fx, calib.baseline)
