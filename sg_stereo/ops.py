@@ -1,4 +1,5 @@
-"""Shared stereo operations: the bin mapping, cost volumes, regression and uncertainty.
+"""Shared stereo operations: the bin mapping, cost volumes, regression, uncertainty and the row warp of a view
+through a disparity map (the left-right check and the self-supervised loss share it).
 
 The one convention (``docs/bins.md``): a cost volume has ``N = D / 4`` quarter-resolution bins; bin
 ``i`` is the shift ``s = shift0 + i`` with ``shift0 = -d_ext / 4``: left column ``x`` meets right column
@@ -264,3 +265,16 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
         disparities.append(expectation(prob, values))
         stds.append(uncertainty(prob, values))
     return torch.cat(disparities, dim=1), torch.cat(stds, dim=1)
+
+
+def warp_right_to_left(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``right`` ``[B, C, H, W]`` sampled at ``(x - d, y)`` for the left disparity ``d`` ``[B, H, W]``
+    (bilinear, differentiable in ``d``): ``(warped [B, C, H, W], inside [B, H, W])``, ``inside`` False where
+    ``x - d`` leaves the image."""
+    b, _, h, w = right.shape
+    xs = torch.arange(w, device=right.device, dtype=disparity.dtype).view(1, 1, w)
+    ys = torch.arange(h, device=right.device, dtype=disparity.dtype).view(1, h, 1)
+    x = xs - disparity
+    grid = torch.stack([2 * x / max(w - 1, 1) - 1, (2 * ys / max(h - 1, 1) - 1).expand(b, h, w)], dim=-1)
+    warped = F.grid_sample(right, grid.to(right.dtype), mode="bilinear", padding_mode="border", align_corners=True)
+    return warped, (x >= 0) & (x <= w - 1)

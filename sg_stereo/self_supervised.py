@@ -39,6 +39,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+from .ops import warp_right_to_left
+
 __all__ = ["SelfSupervisedSettings", "photometric_error", "self_supervised_loss", "smoothness", "ssim",
            "visible_mask", "warp_right_to_left"]
 
@@ -62,19 +64,6 @@ class SelfSupervisedSettings:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not self.pseudo_label_max_std > 0:
             raise ValueError(f"pseudo_label_max_std must be > 0, got {self.pseudo_label_max_std}")
-
-
-def warp_right_to_left(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """``right`` ``[B, C, H, W]`` sampled at ``(x - d, y)`` for the left disparity ``d`` ``[B, H, W]``
-    (bilinear, differentiable in ``d``): ``(warped [B, C, H, W], inside [B, H, W])``, ``inside`` False where
-    ``x - d`` leaves the image."""
-    b, _, h, w = right.shape
-    xs = torch.arange(w, device=right.device, dtype=disparity.dtype).view(1, 1, w)
-    ys = torch.arange(h, device=right.device, dtype=disparity.dtype).view(1, h, 1)
-    x = xs - disparity
-    grid = torch.stack([2 * x / max(w - 1, 1) - 1, (2 * ys / max(h - 1, 1) - 1).expand(b, h, w)], dim=-1)
-    warped = F.grid_sample(right, grid.to(right.dtype), mode="bilinear", padding_mode="border", align_corners=True)
-    return warped, (x >= 0) & (x <= w - 1)
 
 
 def ssim(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

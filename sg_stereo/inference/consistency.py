@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import torch
 
+from ..ops import warp_right_to_left
+
 __all__ = ["DEFAULT_LR_THRESHOLD", "left_right_check", "right_view_input"]
 
 #: Pixels whose two disparities differ by more than this (px) are marked invalid.
@@ -40,15 +42,9 @@ def left_right_check(disparity_left: torch.Tensor, disparity_right: torch.Tensor
     if disparity_left.shape != disparity_right.shape:
         raise ValueError(f"left and right disparities differ in shape: {tuple(disparity_left.shape)} and "
                          f"{tuple(disparity_right.shape)}")
-    dl, dr = disparity_left.float(), disparity_right.float()
-    w = dl.shape[-1]
-    x = torch.arange(w, dtype=dl.dtype, device=dl.device)
-    xr = x - dl                                                    # where each left pixel lands in the right view
-    inside = (xr >= 0) & (xr <= w - 1) & torch.isfinite(dl)
-    xr = xr.nan_to_num(0.0).clamp(0, w - 1)
-    x0 = xr.floor().long().clamp(max=w - 2) if w > 1 else xr.floor().long()
-    frac = xr - x0.to(xr.dtype)
-    d0 = dr.gather(-1, x0)
-    d1 = dr.gather(-1, (x0 + 1).clamp(max=w - 1))
-    matched = d0 + frac * (d1 - d0)
-    return inside & torch.isfinite(matched) & ((dl - matched).abs() <= threshold)
+    shape = disparity_left.shape
+    dl = disparity_left.float().reshape(-1, *shape[-2:])
+    dr = disparity_right.float().reshape(-1, *shape[-2:])
+    matched, inside = warp_right_to_left(dr[:, None], dl.nan_to_num(0.0))  # D_R at x - D_L, linear along rows
+    ok = inside & torch.isfinite(dl) & torch.isfinite(matched[:, 0]) & ((dl - matched[:, 0]).abs() <= threshold)
+    return ok.reshape(shape)
