@@ -391,6 +391,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--steps", type=int, default=None, help="optimiser steps per run (default 240)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="held-out evaluation (and checkpoint) interval in steps (default: 40, or a sixth of --steps)")
+    p.add_argument("--size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                   help=f"synthetic image size (default {Budget.size[0]} {Budget.size[1]})")
+    p.add_argument("--crop", type=int, nargs=2, metavar=("H", "W"), default=None,
+                   help=f"training crop (default {Budget.crop[0]} {Budget.crop[1]}; PSMNet needs at least 256 256)")
+    p.add_argument("--batch", type=int, default=None, help=f"batch size (default {Budget.batch})")
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: torch's)")
     p.add_argument("--jobs", type=int, default=1,
                    help="runs trained at once (each with --threads, default: the CPU count divided by --jobs); two "
@@ -409,6 +414,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.eval_every < 1:
             p.error(f"--eval-every must be at least 1, got {args.eval_every}")
         budget.eval_every = args.eval_every
+    if args.size:
+        budget.size = tuple(args.size)
+    if args.crop:
+        budget.crop = tuple(args.crop)
+    if args.batch:
+        budget.batch = args.batch
+    if budget.crop[0] > budget.size[0] or budget.crop[1] > budget.size[1]:
+        p.error(f"the crop {budget.crop[0]}x{budget.crop[1]} does not fit in the {budget.size[0]}x{budget.size[1]} images")
     if args.jobs < 1:
         p.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.threads:
@@ -427,6 +440,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     root = args.out
+    from sg_stereo.commands.train import config_from_args
+
+    for run in runs:  # a bad budget for some backbone (e.g. PSMNet's minimum crop) stops here, before any training
+        try:
+            config_from_args(command(run, root)[2:]).validate()
+        except ValueError as error:
+            print(f"error: {run.backbone} | {run.variant}: {error}", file=sys.stderr)
+            return 2
     root.mkdir(parents=True, exist_ok=True)
     if args.dry_run:
         for run in runs:
@@ -445,7 +466,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             todo.append((label, run))
     if args.jobs > 1 and todo:
         # the runs share one synthetic set: generate it here once, before runs race to write it
-        from sg_stereo.commands.train import config_from_args
         from sg_stereo.training.data import ensure_synthetic
 
         ensure_synthetic(config_from_args(command(todo[0][1], root)[2:]))

@@ -113,3 +113,21 @@ def test_gradient_diagnostics_on_the_quick_ablation(quick_ablation, tmp_path, ca
     assert "|grad| all" in capsys.readouterr().out
     # no ablation output: a clear error, not a traceback
     assert grads.main(["--ablation-out", str(tmp_path / "none"), "--quick"]) == 2
+
+
+def test_a_budget_too_small_for_a_backbone_stops_before_training(tmp_path, capsys):
+    bench = load_benchmark()
+    out = tmp_path / "psmnet"
+    assert bench.main(["--out", str(out), "--backbones", "psmnet", "--variants", "baseline", "--seeds", "1",
+                       "--remedies", "--ablations", "--dry-run"]) == 2
+    assert "psmnet | baseline: TrainingConfig.crop_size (64, 128) is too small for psmnet" in capsys.readouterr().err
+    assert not out.exists()
+    # PSMNet's own budget: larger images, 256x256 crops, two per batch
+    assert bench.main(["--out", str(out), "--backbones", "psmnet", "--variants", "baseline", "sg", "--seeds", "1",
+                       "--remedies", "--ablations", "--size", "288", "384", "--crop", "256", "256", "--batch", "2",
+                       "--dry-run"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("--crop-size 256 256 --batch-size 2") == 2 and "--synthetic-size 288 384" in printed
+    with pytest.raises(SystemExit):
+        bench.main(["--out", str(out), "--size", "96", "192", "--crop", "128", "128", "--dry-run"])
+    assert "does not fit in the 96x192 images" in capsys.readouterr().err

@@ -104,3 +104,15 @@ def test_presets_keep_their_meaning(preset):
         if key in ("checkpoint_every", "eval_every"):  # intervals are read as text: "200", "10ep"
             value = str(value)
         assert settings[key] == value, key
+
+
+def test_crops_too_small_for_the_backbone_are_refused_before_training():
+    # PSMNet pools 64x64 windows of the 1/4-resolution features: crops below 256 cannot run it at all
+    with pytest.raises(ValueError, match=r"crop_size \(64, 128\) is too small for psmnet.*at least 256"):
+        TrainingConfig(backbone="psmnet", max_disp=64, crop_size=[64, 128]).validate()
+    # at 256x256 that branch keeps one value per channel: batch norm needs a second sample or a wider crop
+    with pytest.raises(ValueError, match="batch_size 1 .* one value per channel"):
+        TrainingConfig(backbone="psmnet", max_disp=64, crop_size=[256, 256], batch_size=1).validate()
+    for ok in (dict(crop_size=[256, 256], batch_size=2), dict(crop_size=[256, 512], batch_size=1)):
+        TrainingConfig(backbone="psmnet", max_disp=64, **ok).validate()
+    TrainingConfig(backbone="gwcnet-g", max_disp=64, crop_size=[64, 128], batch_size=1).validate()

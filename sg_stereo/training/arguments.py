@@ -371,9 +371,19 @@ class TrainingConfig:
         self.model.validate()
         self.data.validate()
         self.training.validate()
-        m = self.sg_config().input_multiple
+        config = self.sg_config()
+        m, least = config.input_multiple, config.min_input_size
         if self.crop_size[0] % m or self.crop_size[1] % m:
             raise ValueError(f"TrainingConfig.crop_size {self.crop_size} must be multiples of {m} for {self.backbone}")
+        if min(self.crop_size) < least:
+            raise ValueError(f"TrainingConfig.crop_size {self.crop_size} is too small for {self.backbone}: its height and "
+                             f"width must be at least {least}")
+        if least and self.batch_size * (self.crop_size[0] // least) * (self.crop_size[1] // least) < 2:
+            # PSMNet: its widest pooling branch (64x64 windows at 1/4 resolution) gives one value per channel
+            # at a 256x256 crop, and batch norm cannot train on a single value
+            raise ValueError(f"TrainingConfig.batch_size 1 with crop_size {self.crop_size} leaves {self.backbone}'s widest "
+                             f"pooling branch one value per channel, which batch norm cannot train on: use batch_size "
+                             f">= 2 or a crop of at least {2 * least} on one side")
 
     def to_dict(self) -> dict[str, Any]:
         """Every option, flat (a preset's keys), in group order."""
