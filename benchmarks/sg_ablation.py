@@ -350,7 +350,7 @@ def plot(summary: dict, png: Path) -> None:
     import matplotlib.pyplot as plt
 
     backbones = sorted({row["backbone"] for row in summary["table"].values()})
-    colours = plt.get_cmap("tab20").colors
+    colours = plt.get_cmap("tab10").colors  # ten distinct colours; the ablations are also dashed
     fig, axes = plt.subplots(1, len(backbones), figsize=(6.5 * len(backbones), 4.5), dpi=100, squeeze=False)
     for ax, backbone in zip(axes[0], backbones):
         for row in summary["table"].values():
