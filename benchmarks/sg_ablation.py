@@ -99,6 +99,28 @@ QUICK = Budget(steps=4, eval_every=2, pairs=6, test_pairs=2, size=(32, 64), max_
                threads=1)
 
 
+def add_budget_arguments(p: argparse.ArgumentParser) -> None:
+    """``--size``, ``--crop``, ``--batch``: a budget other than the default, e.g. PSMNet's (its inputs must be
+    at least 256x256); every run of one call shares it."""
+    p.add_argument("--size", type=int, nargs=2, metavar=("H", "W"), default=None,
+                   help=f"synthetic image size (default {Budget.size[0]} {Budget.size[1]})")
+    p.add_argument("--crop", type=int, nargs=2, metavar=("H", "W"), default=None,
+                   help=f"training crop (default {Budget.crop[0]} {Budget.crop[1]}; PSMNet needs at least 256 256)")
+    p.add_argument("--batch", type=int, default=None, help=f"batch size (default {Budget.batch})")
+
+
+def apply_budget_arguments(args: argparse.Namespace, budget: Budget, p: argparse.ArgumentParser) -> None:
+    """Set ``budget`` from :func:`add_budget_arguments`'s flags (a crop larger than the images is a usage error)."""
+    if args.size:
+        budget.size = tuple(args.size)
+    if args.crop:
+        budget.crop = tuple(args.crop)
+    if args.batch:
+        budget.batch = args.batch
+    if budget.crop[0] > budget.size[0] or budget.crop[1] > budget.size[1]:
+        p.error(f"the crop {budget.crop[0]}x{budget.crop[1]} does not fit in the {budget.size[0]}x{budget.size[1]} images")
+
+
 def variants(ablation_base: str, steps: int) -> tuple[dict[str, dict], dict[str, dict]]:
     """``(core, ablations)``: the flags of each named variant."""
     core = {
@@ -391,11 +413,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--steps", type=int, default=None, help="optimiser steps per run (default 240)")
     p.add_argument("--eval-every", type=int, default=None,
                    help="held-out evaluation (and checkpoint) interval in steps (default: 40, or a sixth of --steps)")
-    p.add_argument("--size", type=int, nargs=2, metavar=("H", "W"), default=None,
-                   help=f"synthetic image size (default {Budget.size[0]} {Budget.size[1]})")
-    p.add_argument("--crop", type=int, nargs=2, metavar=("H", "W"), default=None,
-                   help=f"training crop (default {Budget.crop[0]} {Budget.crop[1]}; PSMNet needs at least 256 256)")
-    p.add_argument("--batch", type=int, default=None, help=f"batch size (default {Budget.batch})")
+    add_budget_arguments(p)
     p.add_argument("--threads", type=int, default=None, help="torch threads per run (default: torch's)")
     p.add_argument("--jobs", type=int, default=1,
                    help="runs trained at once (each with --threads, default: the CPU count divided by --jobs); two "
@@ -414,14 +432,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         if args.eval_every < 1:
             p.error(f"--eval-every must be at least 1, got {args.eval_every}")
         budget.eval_every = args.eval_every
-    if args.size:
-        budget.size = tuple(args.size)
-    if args.crop:
-        budget.crop = tuple(args.crop)
-    if args.batch:
-        budget.batch = args.batch
-    if budget.crop[0] > budget.size[0] or budget.crop[1] > budget.size[1]:
-        p.error(f"the crop {budget.crop[0]}x{budget.crop[1]} does not fit in the {budget.size[0]}x{budget.size[1]} images")
+    apply_budget_arguments(args, budget, p)
     if args.jobs < 1:
         p.error(f"--jobs must be at least 1, got {args.jobs}")
     if args.threads:

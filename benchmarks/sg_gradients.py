@@ -126,11 +126,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--final", action="store_true", help="also the ablation's final models of --seed")
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
+    sg_ablation.add_budget_arguments(p)  # the ablation's own --size/--crop/--batch, if it was given any
     args = p.parse_args(argv)
 
     budget = sg_ablation.QUICK if args.quick else sg_ablation.Budget()
     if args.steps:
         budget.steps = args.steps
+    sg_ablation.apply_budget_arguments(args, budget, p)
     if args.quick:
         args.backbones = args.backbones[:1]
     with torch_threads(budget.threads):  # main() is called in-process by the tests too
