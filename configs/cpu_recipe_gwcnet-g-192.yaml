@@ -1,0 +1,51 @@
+# The 192 px CPU recipe: SG-GwcNet-g over the official networks' full range, fine-tuned from the 96 px
+# shipped model (GwcNet-g's weights do not depend on max_disp: the range only sets the number of bins).
+# Why these choices (measured on 2 CPU cores, see docs/learning_curves.md):
+#  - init_from the shipped model with a fresh schedule: it already matches, so the run spends its steps on
+#    the new range and the new scene types instead of learning matching again;
+#  - 320x640 scenes up to 190 px from generator 3 (thin structures, curved, textureless and repeated-pattern
+#    surfaces, JPEG, noise, exposure, vignetting, defocus, sub-pixel vertical shift), held out by range;
+#  - 96x320 crops: a 150 px shift keeps 170 of the 320 columns with their match inside the crop;
+#  - AdamW 5e-4 with a short warm-up and a cosine decay; each session resumes it with --resume latest, or
+#    restarts from the newest shipped weights with init_from and a fresh schedule.
+# Run: python scripts/train.py --config configs/cpu_recipe_gwcnet-g-192.yaml
+
+# ---- model
+backbone: gwcnet-g
+max_disp: 192
+loss: sg
+d_ext: 16
+interpolation: bilinear
+sigma: 0.5
+sg_lambda: 0.5
+init_from: pretrained/sg-stereo-synthetic
+
+# ---- data
+dataset: synthetic
+synthetic_pairs: 1500
+synthetic_test_pairs: 16
+synthetic_size: [320, 640]
+synthetic_max_disp: 190
+synthetic_seed: 0
+synthetic_generator: "3"
+synthetic_textures: mixed
+synthetic_photometric: true
+crop_size: [96, 320]
+augment: crop
+batch_size: 2
+
+# ---- optimisation
+optimizer: adamw
+lr: 0.0005
+weight_decay: 0.01
+lr_schedule: cosine:50
+max_steps: 600
+seed: 1
+
+# ---- output
+output_dir: outputs/sg-stereo-synthetic-192
+model_name: sg-stereo-synthetic-192
+checkpoint_every: 50
+checkpoints_total_limit: 2
+eval_every: 150
+logging_every: 10
