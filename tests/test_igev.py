@@ -119,6 +119,40 @@ def test_geometry_lookup_offsets_with_extended_range():
     assert torch.allclose(corr0, x - 5.25 + delta)
 
 
+def test_geometry_lookup_runs_in_float32_for_bfloat16_inputs():
+    """bf16 volumes are looked up in float32: the result equals the float32 lookup of the same (rounded)
+    values. In bf16 the normalised grid and the integer positions past 256 (w = 312 here, a 1248 px
+    wide image) would put taps up to a pixel off."""
+    g = torch.Generator().manual_seed(0)
+    b, n, h, w = 1, 56, 2, 312
+    gev = torch.randn(b, 8, n, h, w, generator=g).bfloat16()
+    match_left = torch.randn(b, 96, h, w, generator=g).bfloat16()
+    match_right = torch.randn(b, 96, h, w, generator=g).bfloat16()
+    disp = 60 * torch.rand(b, 1, h, w, generator=g)
+    out = CombinedGeoEncodingVolume(match_left, match_right, gev, -4)(disp)
+    ref = CombinedGeoEncodingVolume(match_left.float(), match_right.float(), gev.float(), -4)(disp)
+    assert out.dtype == torch.float32
+    torch.testing.assert_close(out, ref, rtol=1e-5, atol=1e-4)
+    # float64 stays float64 (the fidelity tests run the network in float64)
+    out64 = CombinedGeoEncodingVolume(match_left.double(), match_right.double(), gev.double(), -4)(disp.double())
+    assert out64.dtype == torch.float64
+
+
+def test_bfloat16_network_keeps_its_disparity_state_in_float32():
+    """The soft-argmax, the GRU's running sum and the upsampled iterates are float32 in a bf16 network (in
+    bf16 a quarter-res disparity past 32 moves in 0.25 steps, so small updates would vanish)."""
+    torch.manual_seed(0)
+    config = SGConfig(backbone="igev", d_ext=16, train_iters=2, valid_iters=2)
+    network = SGStereoModel(config).eval().to(torch.bfloat16).backbone
+    left, right, _, _ = synthetic_pair(64, 64)
+    with torch.no_grad():
+        out = network(left.bfloat16(), right.bfloat16())
+    assert out.logits[0].dtype == torch.bfloat16
+    (final,) = out.refinements
+    assert final.dtype == torch.float32 and final.shape == (1, 64, 64)
+    assert torch.isfinite(final).all()
+
+
 # ------------------------------------------------------------------------------ SG mode
 
 

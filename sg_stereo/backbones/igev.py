@@ -510,6 +510,7 @@ class CombinedGeoEncodingVolume:
     Calling it with ``disp [B, 1, h, w]`` (quarter-res units) returns ``[B, 162, h, w]``: for each level
     l, the GEV sampled at bin positions ``(disp - shift0) / 2^l + delta`` (8 channels x 9 taps,
     channel-major) and the unnormalised correlation sampled at ``(x - disp) / 2^l + delta`` (9 taps).
+    Pyramids, positions and samples are float32 for a half-precision network (float64 stays float64).
     """
 
     def __init__(self, match_left: torch.Tensor, match_right: torch.Tensor, gev: torch.Tensor, shift0: int = 0,
@@ -518,6 +519,10 @@ class CombinedGeoEncodingVolume:
         self.num_levels = num_levels
         self.shift0 = shift0
         b, c, d, h, w = gev.shape
+        # The lookups run in float32 at least: in bfloat16 the sample grid (normalised to [-1, 1], 8-bit
+        # mantissa) lands up to ~1 px off at w = 312, and the integer positions past 256 are inexact.
+        self.dtype = torch.promote_types(gev.dtype, torch.float32)
+        match_left, match_right, gev = match_left.to(self.dtype), match_right.to(self.dtype), gev.to(self.dtype)
         corr = torch.einsum("bchx,bchy->bhxy", match_left, match_right)  # [B, h, w, w]
         corr = corr.reshape(b * h * w, 1, 1, w)
         gev = gev.permute(0, 3, 4, 1, 2).reshape(b * h * w, c, 1, d)
@@ -532,6 +537,7 @@ class CombinedGeoEncodingVolume:
     def __call__(self, disp: torch.Tensor) -> torch.Tensor:
         b, _, h, w = disp.shape
         r = self.radius
+        disp = disp.to(self.dtype)
         delta = torch.linspace(-r, r, 2 * r + 1, device=disp.device, dtype=disp.dtype).view(1, 1, 2 * r + 1, 1)
         d = disp.reshape(b * h * w, 1, 1, 1)
         x = torch.arange(w, device=disp.device, dtype=disp.dtype).reshape(1, 1, w, 1).repeat(b, h, 1, 1)
@@ -628,7 +634,7 @@ class IGEVBackbone(nn.Module):
     # ------------------------------------------------------------------------------------ helpers
     def upsample_disp(self, disp: torch.Tensor, mask_feat_4: torch.Tensor, stem_2x: torch.Tensor) -> torch.Tensor:
         """GRU iterate ``[B, 1, h, w]`` (quarter-res units) -> ``[B, H, W]`` pixels via ``spx_2_gru``/``spx_gru``."""
-        weights = F.softmax(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x)), 1)  # [B, 9, H, W]
+        weights = F.softmax(self.spx_gru(self.spx_2_gru(mask_feat_4, stem_2x)).to(disp.dtype), 1)  # [B, 9, H, W]
         return context_upsample(disp * 4.0, weights)
 
     # ------------------------------------------------------------------------------------ forward
@@ -655,9 +661,12 @@ class IGEVBackbone(nn.Module):
         gev = self.cost_agg(volume, features_left)  # [B, 8, N, h, w]
 
         logits = self.classifier(gev).squeeze(1)  # [B, N, h, w]
+        # The disparity state (soft-argmax, GRU sum, upsampling) is float32 at least: in bfloat16 a
+        # quarter-res disparity past 32 moves in steps of 0.25 (1 px), so small GRU updates would be lost.
+        state_dtype = torch.promote_types(logits.dtype, torch.float32)
         # the soft-argmax at 1/4 in quarter-resolution units: bin i is the shift shift0 + i
-        shifts = torch.arange(self.num_bins, device=logits.device, dtype=logits.dtype) + self.shift0
-        init_disp = expectation(F.softmax(logits, dim=1), shifts).unsqueeze(1)  # [B, 1, h, w]
+        shifts = torch.arange(self.num_bins, device=logits.device, dtype=state_dtype) + self.shift0
+        init_disp = expectation(F.softmax(logits.to(state_dtype), dim=1), shifts).unsqueeze(1)  # [B, 1, h, w]
 
         if not test_mode:
             xspx = self.spx_2(self.spx_4(features_left[0]), stem_2x)  # [B, 64, H/2, W/2]
@@ -674,9 +683,9 @@ class IGEVBackbone(nn.Module):
         iterates = []
         for itr in range(iters):
             disp = disp.detach()
-            geo_feat = geo_fn(disp)  # [B, 162, h, w]
-            net_list, mask_feat_4, delta_disp = self.update_block(net_list, inp_list, geo_feat, disp)
-            disp = disp + delta_disp
+            geo_feat = geo_fn(disp).to(logits.dtype)  # [B, 162, h, w]
+            net_list, mask_feat_4, delta_disp = self.update_block(net_list, inp_list, geo_feat, disp.to(logits.dtype))
+            disp = disp + delta_disp.to(state_dtype)
             if test_mode and itr < iters - 1:
                 continue
             iterates.append(self.upsample_disp(disp, mask_feat_4, stem_2x))  # [B, H, W]
@@ -684,7 +693,7 @@ class IGEVBackbone(nn.Module):
         weights = tuple(sequence_weights(len(iterates), self.config.igev_gamma))
         if test_mode:
             return BackboneOutput(logits=(logits,), refinements=tuple(iterates), refinement_weights=weights)
-        init_disp_up = context_upsample(init_disp * 4.0, spx_pred)  # [B, H, W]
+        init_disp_up = context_upsample(init_disp * 4.0, spx_pred.to(state_dtype))  # [B, H, W]
         return BackboneOutput(logits=(logits,), own_disparities=(init_disp_up,), refinements=tuple(iterates),
                               refinement_weights=weights)
 
