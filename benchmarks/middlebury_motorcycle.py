@@ -13,7 +13,9 @@ non-finite where there is none (about 7 % of the pixels, mostly occlusions). Two
   :func:`sg_stereo.pretrained.default_model_path`), on ``--device`` (default: CUDA if available, else CPU);
 * ``sgbm``: OpenCV ``StereoSGBM`` (``MODE_SGBM_3WAY``) with fixed parameters (:data:`SGBM_PARAMS`, chosen by
   a small grid *on this very pair*, see there -- an optimistic baseline), its invalid pixels filled from
-  their neighbours (:func:`fill_invalid`) so that both methods give a value at every pixel.
+  their neighbours (:func:`fill_invalid`) so that both methods give a value at every pixel;
+* ``sgbm-untuned`` (``--untuned-sgbm``): the same with one setting not tuned on any pair
+  (:data:`SGBM_UNTUNED_PARAMS`).
 
 Metrics (:func:`sg_stereo.metrics.image_metrics`) are taken over every pixel with finite ground truth (the
 pair has no separate occlusion mask, so there is no "non-occluded" variant): EPE (px), bad-1/2/3 (% of
@@ -73,6 +75,19 @@ SGBM_PARAMS = {
     "blockSize": 3,
     "uniquenessRatio": 10,
     "speckleWindowSize": 50,
+    "speckleRange": 2,
+    "disp12MaxDiff": 1,
+}
+
+#: ``sgbm-untuned``: one setting for any pair, fixed without looking at this one: the 192 px range of the
+#: official networks, a 5x5 block and the usual uniqueness / speckle / left-right values (what a user who
+#: does not tune per pair runs). Its ``numDisparities`` does not scale with ``--scale``.
+SGBM_UNTUNED_PARAMS = {
+    "minDisparity": 0,
+    "numDisparities": 192,
+    "blockSize": 5,
+    "uniquenessRatio": 10,
+    "speckleWindowSize": 100,
     "speckleRange": 2,
     "disp12MaxDiff": 1,
 }
@@ -323,6 +338,8 @@ def parse_args(argv):
                    help="also score the left-right validity mask (predict(lr_check=True)): share kept, bad-3 of the kept "
                         "pixels, against keeping the same share by uncertainty")
     p.add_argument("--lr-figure", type=Path, default=None, help="with --lr-check: write the sparsification plot here")
+    p.add_argument("--untuned-sgbm", action="store_true",
+                   help="also run SGBM with one setting fixed without this pair (SGBM_UNTUNED_PARAMS: 192 px, 5x5 block)")
     p.add_argument("--json", type=Path, default=None, help="write the numbers to this JSON file")
     p.add_argument("--figure", type=Path, default=None, help="write the comparison PNG here")
     args = p.parse_args(argv)
@@ -390,6 +407,10 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
     params = sgbm_params(args.scale)
     preds["sgbm"], t = timed(lambda: run_sgbm(left, right, params), args.repeats)
     results["sgbm"] = dict(metrics(preds["sgbm"], gt), time_s=t)
+    if args.untuned_sgbm:
+        untuned = sgbm_params(1.0, **SGBM_UNTUNED_PARAMS)
+        pred, t = timed(lambda: run_sgbm(left, right, untuned), args.repeats)
+        results["sgbm-untuned"] = dict(metrics(pred, gt), time_s=t)
 
     h, w = gt.shape
     print(f"Middlebury Motorcycle {w}x{h} (scale {args.scale:g}), {int(np.isfinite(gt).sum())} pixels with ground truth; "

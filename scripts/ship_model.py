@@ -7,7 +7,11 @@ add the Middlebury Motorcycle comparison to its model card.
 Copied: ``config.json``, ``model.safetensors``, ``README.md`` (the card ``scripts/train.py`` wrote),
 ``training_config.json`` and ``eval_results.json`` -- no checkpoints or logs. The card gains a section with
 the benchmark's table (ours, bf16 if measured, and OpenCV SGBM on the same pair) and the held-out curve
-of the run. The directory must stay under 30 MB (checked).
+of the run; with ``--held-out-json`` (``benchmarks/held_out_by_range.py``) the held-out errors by range,
+with ``--speed-json`` (``benchmarks/default_model_speed.py``) the inference time and memory at 500x741.
+``eval_results.json`` gains ``accumulated_train_seconds``: this run's training time plus that of the
+model it started from (``init_from``, read from that model's ``eval_results.json``), so the hours add up
+across the sessions that fine-tune the shipped model in turn. The directory must stay under 30 MB (checked).
 """
 
 from __future__ import annotations
@@ -49,10 +53,54 @@ def training_section(run: Path, command: str) -> str:
     return "\n".join(lines + [""])
 
 
+def accumulated_seconds(run: Path) -> tuple[float, float]:
+    """``(this run's training seconds, the same plus every ancestor's)``: the ancestors are followed through
+    ``training_config.json``'s ``init_from`` while it names a directory with an ``eval_results.json``."""
+    own = float(json.loads((run / "eval_results.json").read_text()).get("train_seconds") or 0.0)
+    init = json.loads((run / "training_config.json").read_text()).get("init_from")
+    before = 0.0
+    if init:
+        src = Path(init) if Path(init).is_absolute() else REPO / init
+        results = src / "eval_results.json"
+        if results.is_file():
+            r = json.loads(results.read_text())
+            before = float(r.get("accumulated_train_seconds", r.get("train_seconds") or 0.0))
+    return own, own + before
+
+
+def held_out_section(report: dict) -> str:
+    lines = ["## Held-out synthetic pairs by range", "",
+             f"`python benchmarks/held_out_by_range.py --recipe {report['recipe']}`: {report['pairs']} held-out pairs of the "
+             f"recipe's generator, every pixel with 0 < gt < {report['mask_max']:g} px scored for every model (a smaller "
+             f"range is charged for what it cannot reach); low: gt < 10 px, high: gt >= {report['high_from']:g} px "
+             "(the top 10 % of the set's range), mid: the rest; EPE in px, bad-2 in %.", "",
+             "| model | range (px) | EPE | bad-2 (%) | bad-3 (%) | low: EPE / bad-2 | mid: EPE / bad-2 | high: EPE / bad-2 |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in report["rows"]:
+        a, b = r["all"], r["by_range"]
+        cells = [f"{b[k]['epe']:.2f} / {b[k]['bad2']:.1f}" if b[k]["pixels"] else "-" for k in ("low", "mid", "high")]
+        lines.append(f"| {r.get('label', r['model'])} | {r['max_disp']} | {a['epe']:.2f} | {a['bad2']:.2f} | {a['bad3']:.2f} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines + [""])
+
+
+def speed_section(report: dict) -> str:
+    lines = ["## Inference time and memory", "",
+             f"`python benchmarks/default_model_speed.py`: Middlebury Motorcycle (500x741), the default predictor in "
+             f"float32, {report['threads']} threads, {report['cpu']}; median of the timed calls, each model in its own "
+             "process. `reference`: a random-init model of the configuration shipped before (GwcNet-g, range 96 px, d_ext 16).", "",
+             "| model | range (px) | time (s) | x reference | peak RSS (GB) |", "|---|---|---|---|---|"]
+    for name, r in report["results"].items():
+        lines.append(f"| {name} | {r['max_disp']} | {r['median_s']:.2f} | {r['ratio']:.2f} | {r['peak_gb']:.2f} |")
+    return "\n".join(lines + [""])
+
+
 def motorcycle_section(report: dict) -> str:
     rows = ["| method | EPE (px) | bad-1 (%) | bad-2 (%) | bad-3 (%) | D1 (%) | time (s) |", "|---|---|---|---|---|---|---|"]
     for name, r in report["methods"].items():
-        label = {"ours": "this model (float32)", "ours-bf16": "this model (bfloat16)", "sgbm": "OpenCV SGBM (3-way)"}.get(name, name)
+        label = {"ours": "this model (float32)", "ours-bf16": "this model (bfloat16)",
+                 "sgbm": "OpenCV SGBM (3-way), tuned on this pair",
+                 "sgbm-untuned": "OpenCV SGBM (3-way), one setting for all pairs"}.get(name, name)
         rows.append(f"| {label} | {r['epe']:.2f} | {r['bad1']:.2f} | {r['bad2']:.2f} | {r['bad3']:.2f} | {r['d1']:.2f} | {r['time_s']:.2f} |")
     h, w = report["size"]
     text = [
@@ -60,7 +108,7 @@ def motorcycle_section(report: dict) -> str:
         "",
         f"`python benchmarks/middlebury_motorcycle.py --bf16` on scikit-image's copy of the Middlebury 2014 Motorcycle pair "
         f"({w}x{h}, all {report['valid_pixels']} pixels with ground truth, {report['threads']} CPU threads, "
-        f"{report['device']}). The model never saw a real image; SGBM's parameters were tuned on this pair.",
+        f"{report['device']}). The model never saw a real image; the first SGBM's parameters were tuned on this pair.",
         "",
         *rows,
         "",
@@ -80,21 +128,38 @@ def main(argv=None) -> int:
                    help="the training command quoted in the card")
     p.add_argument("--name", default=DEFAULT_MODEL_NAME, help=f"directory name under pretrained/ (default {DEFAULT_MODEL_NAME})")
     p.add_argument("--dest", type=Path, default=REPO / "pretrained")
+    p.add_argument("--held-out-json", type=Path, default=None, help="benchmarks/held_out_by_range.py --json output")
+    p.add_argument("--speed-json", type=Path, default=None, help="benchmarks/default_model_speed.py --json output")
     args = p.parse_args(argv)
+    for extra in (args.held_out_json, args.speed_json):
+        if extra is not None and not extra.is_file():
+            print(f"error: no file {extra}", file=sys.stderr)
+            return 2
     missing = [f for f in FILES + ("logs/train_log.jsonl",) if not (args.run / f).is_file()]
     if missing:
         print(f"error: {args.run} lacks {', '.join(missing)} (not a finished scripts/train.py run)", file=sys.stderr)
         return 2
     report = json.loads(args.motorcycle_json.read_text())
+    own, total = accumulated_seconds(args.run)  # before the old copy (often the run's init_from) is replaced
     out = args.dest / args.name
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
     for f in FILES:
         shutil.copy2(args.run / f, out / f)
+    results = json.loads((out / "eval_results.json").read_text())
+    results["accumulated_train_seconds"] = round(total, 2)
+    (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")
+    sections = [training_section(args.run, args.command),
+                f"Training accumulated: {total / 3600:.2f} h of optimiser steps on 2 CPU cores ({own / 3600:.2f} h in this run, "
+                f"the rest in the runs it was fine-tuned from).\n"]
+    if args.held_out_json is not None:
+        sections.append(held_out_section(json.loads(args.held_out_json.read_text())))
+    sections.append(motorcycle_section(report))
+    if args.speed_json is not None:
+        sections.append(speed_section(json.loads(args.speed_json.read_text())))
     card = (out / "README.md").read_text()
-    (out / "README.md").write_text(card.rstrip() + "\n\n" + training_section(args.run, args.command) + "\n"
-                                   + motorcycle_section(report))
+    (out / "README.md").write_text(card.rstrip() + "\n\n" + "\n".join(sections))
     (out / "motorcycle.json").write_text(json.dumps(report, indent=2) + "\n")
     size = sum(f.stat().st_size for f in out.iterdir())
     if size > LIMIT_BYTES:

@@ -98,7 +98,7 @@ def test_script_half_resolution(random_model_dir, tmp_path, capsys):
     out, png = tmp_path / "out" / "motorcycle.json", tmp_path / "fig" / "motorcycle.png"
     threads = torch.get_num_threads()
     rc = mm.main(["--model", str(random_model_dir), "--scale", "0.5", "--threads", "1", "--device", "cpu",
-                  "--json", str(out), "--figure", str(png)])
+                  "--json", str(out), "--figure", str(png), "--untuned-sgbm"])
     assert rc == 0
     assert torch.get_num_threads() == threads  # restored
 
@@ -108,7 +108,7 @@ def test_script_half_resolution(random_model_dir, tmp_path, capsys):
     report = json.loads(out.read_text())
     assert report["size"] == [250, 370] and report["scale"] == 0.5 and report["threads"] == 1
     assert 0 < report["valid_pixels"] < 250 * 370
-    assert set(report["methods"]) == {"ours", "sgbm"}
+    assert set(report["methods"]) == {"ours", "sgbm", "sgbm-untuned"}
     for name, r in report["methods"].items():
         for k in (*mm.METRICS, "time_s"):
             assert math.isfinite(r[k]), (name, k)

@@ -1,0 +1,97 @@
+#!/usr/bin/env python
+"""Score models on a recipe's synthetic held-out set, split by ground-truth range, on one common mask.
+
+    python benchmarks/held_out_by_range.py --recipe configs/cpu_recipe_gwcnet-g-192.yaml \\
+        --models pretrained/sg-stereo-synthetic outputs/sg-stereo-synthetic-192 --json held_out.json
+
+The held-out split is the recipe's (``synthetic_test_pairs`` pairs, generated into the recipe's cache folder
+if it is not there yet). Every model is scored on the same pixels: ground truth in ``(0, --mask-max)``
+(192 by default, whatever the model's own range, so a 96 px model is charged for what it cannot reach),
+and the pixels are split into ``low`` (gt < 10 px), ``high`` (the top ``--top-fraction`` of the set's
+range ``[0, synthetic_max_disp]``, e.g. gt >= 171 px for 190 px and 10 %) and ``mid`` (the rest).
+Checkpoints and settings are chosen on this set, never on a real pair.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+if str(REPO) not in sys.path:
+    sys.path.insert(0, str(REPO))
+
+
+def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fraction: float, threads: int) -> dict:
+    import torch
+
+    from sg_stereo import SGStereoModel, StereoPredictor
+    from sg_stereo.evaluation import evaluate
+    from sg_stereo.scorers import RangeScorer
+
+    torch.set_num_threads(threads)
+    model = SGStereoModel.from_pretrained(model_dir)
+    ranges = RangeScorer(range_max, low=10.0, high_margin=top_fraction * range_max)
+    result = evaluate(StereoPredictor(model, dtype=torch.float32), dataset, dataset_name="synthetic",
+                      max_disp=mask_max, scorers=[ranges], progress=True)
+    return {"model": model_dir, "max_disp": model.config.max_disp, "all": result["summary"]["all"],
+            "by_range": result["by_range"]["all"], "seconds": result["seconds"]}
+
+
+def format_rows(rows: list[dict]) -> str:
+    header = ("| model | range (px) | EPE | bad-2 % | bad-3 % | low EPE / bad-2 | mid EPE / bad-2 | high EPE / bad-2 |\n"
+              "|---|---|---|---|---|---|---|---|")
+    lines = [header]
+    for r in rows:
+        a, b = r["all"], r["by_range"]
+        cells = [f"{b[k]['epe']:.2f} / {b[k]['bad2']:.1f}" if b[k]["pixels"] else "-" for k in ("low", "mid", "high")]
+        lines.append(f"| {r['model']} | {r['max_disp']} | {a['epe']:.3f} | {a['bad2']:.2f} | {a['bad3']:.2f} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--recipe", required=True, type=Path, help="training recipe (YAML) whose held-out split is scored")
+    p.add_argument("--models", required=True, nargs="+", help="save_pretrained directories")
+    p.add_argument("--mask-max", type=float, default=192.0, help="score pixels with 0 < gt < MASK_MAX (default 192)")
+    p.add_argument("--top-fraction", type=float, default=0.1, help="the 'high' bin: the top share of the set's range")
+    p.add_argument("--max-pairs", type=int, default=None, help="only the first N held-out pairs (a quick check)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", type=Path, default=None, help="write the rows here")
+    args = p.parse_args(argv)
+    if not args.recipe.is_file():
+        p.error(f"no recipe {args.recipe}")
+    for m in args.models:
+        if not (Path(m) / "config.json").is_file():
+            p.error(f"{m} is not a save_pretrained directory (no config.json)")
+    if not 0 < args.top_fraction < 1:
+        p.error(f"--top-fraction must lie in (0, 1), got {args.top_fraction}")
+
+    from sg_stereo.evaluation import load_eval_dataset
+    from sg_stereo.training.arguments import TrainingConfig
+    from sg_stereo.training.data import ensure_synthetic
+
+    cfg = TrainingConfig.from_yaml(args.recipe)
+    if not cfg.dataset_spec.generated:
+        p.error(f"{args.recipe} does not train on a generated synthetic set")
+    root = ensure_synthetic(cfg)
+    dataset = load_eval_dataset("synthetic", root, "test", max_disp=args.mask_max, pass_="finalpass")
+    if args.max_pairs is not None:
+        dataset = [dataset[i] for i in range(min(args.max_pairs, len(dataset)))]
+    range_max = float(cfg.synthetic_max_disp)
+    rows = [score(m, dataset, args.mask_max, range_max, args.top_fraction, args.threads) for m in args.models]
+    high = range_max * (1 - args.top_fraction)
+    print(f"{len(dataset)} held-out pairs of {args.recipe} ({root}), pixels 0 < gt < {args.mask_max:g}; "
+          f"low: gt < 10 px, high: gt >= {high:g} px (top {args.top_fraction:.0%} of 0-{range_max:g}), float32, "
+          f"{args.threads} threads")
+    print(format_rows(rows))
+    if args.json:
+        args.json.write_text(json.dumps({"recipe": str(args.recipe), "pairs": len(dataset), "mask_max": args.mask_max,
+                                         "high_from": high, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""scripts/ship_model.py: the shipped directory, its card sections and the training hours it accumulates."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def ship():
+    spec = importlib.util.spec_from_file_location("ship_model", REPO / "scripts" / "ship_model.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _metrics(epe: float) -> dict:
+    return {"epe": epe, "d1": 10.0, "bad1": 30.0, "bad2": 20.0, "bad3": 12.0}
+
+
+def _fake_run(root: Path, init_from: str | None, train_seconds: float) -> Path:
+    run = root / "run"
+    (run / "logs").mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"backbone": "gwcnet-g", "max_disp": 192}))
+    (run / "model.safetensors").write_bytes(b"\0" * 64)
+    (run / "README.md").write_text("# a card\n")
+    (run / "training_config.json").write_text(json.dumps({"init_from": init_from}))
+    (run / "eval_results.json").write_text(json.dumps({"step": 600, "metrics": _metrics(3.0), "initial_metrics": _metrics(20.0),
+                                                       "train_seconds": train_seconds}))
+    (run / "logs" / "train_log.jsonl").write_text(json.dumps({"event": "end", "wall_seconds": train_seconds + 60}) + "\n")
+    return run
+
+
+def _reports(root: Path) -> dict[str, Path]:
+    row = dict(_metrics(1.5), time_s=10.0)
+    motorcycle = {"size": [500, 741], "valid_pixels": 300000, "threads": 2, "device": "cpu",
+                  "methods": {"ours": row, "sgbm": row, "sgbm-untuned": row}}
+    bins = {k: {"pixels": 10, "epe": 1.0 + i, "bad2": 5.0 * (i + 1)} for i, k in enumerate(("low", "mid", "high"))}
+    held_out = {"recipe": "configs/cpu_recipe_gwcnet-g-192.yaml", "pairs": 16, "mask_max": 192.0, "high_from": 171.0,
+                "rows": [{"model": "new", "max_disp": 192, "all": _metrics(3.0), "by_range": bins}]}
+    speed = {"cpu": "AMD EPYC", "threads": 2, "results": {"reference": {"max_disp": 96, "median_s": 10.0, "ratio": 1.0, "peak_gb": 1.5},
+                                                          "new": {"max_disp": 192, "median_s": 15.0, "ratio": 1.5, "peak_gb": 2.0}}}
+    paths = {}
+    for name, report in (("motorcycle", motorcycle), ("held_out", held_out), ("speed", speed)):
+        paths[name] = root / f"{name}.json"
+        paths[name].write_text(json.dumps(report))
+    return paths
+
+
+def test_ship_adds_the_sections_and_accumulates_the_hours_of_the_starting_model(ship, tmp_path):
+    dest = tmp_path / "pretrained"
+    (dest / "m").mkdir(parents=True)  # the starting model is the one being replaced
+    (dest / "m" / "eval_results.json").write_text(json.dumps({"train_seconds": 3600.0, "accumulated_train_seconds": 7200.0}))
+    run = _fake_run(tmp_path, str(dest / "m"), 1800.0)
+    reports = _reports(tmp_path)
+    rc = ship.main([str(run), "--motorcycle-json", str(reports["motorcycle"]), "--held-out-json", str(reports["held_out"]),
+                    "--speed-json", str(reports["speed"]), "--dest", str(dest), "--name", "m"])
+    assert rc == 0
+    results = json.loads((dest / "m" / "eval_results.json").read_text())
+    assert results["accumulated_train_seconds"] == pytest.approx(7200.0 + 1800.0)
+    card = (dest / "m" / "README.md").read_text()
+    assert "Training accumulated: 2.50 h" in card and "0.50 h in this run" in card
+    assert "## Held-out synthetic pairs by range" in card and "| new | 192 | 3.00 | 20.00 | 12.00 | 1.00 / 5.0 | 2.00 / 10.0 | 3.00 / 15.0 |" in card
+    assert "one setting for all pairs" in card and "tuned on this pair" in card
+    assert "## Inference time and memory" in card and "| new | 192 | 15.00 | 1.50 | 2.00 |" in card
+
+
+def test_ship_without_an_ancestor_counts_only_the_run_and_rejects_missing_reports(ship, tmp_path, capsys):
+    run = _fake_run(tmp_path, None, 900.0)
+    reports = _reports(tmp_path)
+    assert ship.accumulated_seconds(run) == (900.0, 900.0)
+    rc = ship.main([str(run), "--motorcycle-json", str(reports["motorcycle"]), "--speed-json", str(tmp_path / "none.json"),
+                    "--dest", str(tmp_path / "pretrained")])
+    assert rc == 2 and "no file" in capsys.readouterr().err
