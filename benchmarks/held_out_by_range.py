@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--models", required=True, nargs="+", help="save_pretrained directories")
     p.add_argument("--mask-max", type=float, default=192.0, help="score pixels with 0 < gt < MASK_MAX (default 192)")
     p.add_argument("--top-fraction", type=float, default=0.1, help="the 'high' bin: the top share of the set's range")
+    p.add_argument("--train-pairs", type=int, default=None,
+                   help="generate the set with this many training pairs instead of the recipe's (the held-out pairs do "
+                        "not depend on it: a quick way to the held-out split of a recipe whose set is not on disk)")
     p.add_argument("--max-pairs", type=int, default=None, help="only the first N held-out pairs (a quick check)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
@@ -74,7 +77,8 @@ def main(argv: list[str] | None = None) -> None:
     from sg_stereo.training.arguments import TrainingConfig
     from sg_stereo.training.data import ensure_synthetic
 
-    cfg = TrainingConfig.from_yaml(args.recipe)
+    overrides = {} if args.train_pairs is None else {"synthetic_pairs": args.train_pairs}
+    cfg = TrainingConfig.from_yaml(args.recipe, **overrides)
     if not cfg.dataset_spec.generated:
         p.error(f"{args.recipe} does not train on a generated synthetic set")
     root = ensure_synthetic(cfg)
