@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Score models on a recipe's synthetic held-out set, split by ground-truth range, on one common mask.
 
-    python benchmarks/held_out_by_range.py --recipe configs/cpu_recipe_gwcnet-g-192.yaml \\
+    python benchmarks/held_out_by_range.py --recipe configs/cpu_recipe-192_gwcnet-g.yaml \\
         --models pretrained/sg-stereo-synthetic outputs/sg-stereo-synthetic-192 --json held_out.json
 
 The held-out split is the recipe's (``synthetic_test_pairs`` pairs, generated into the recipe's cache folder

@@ -41,7 +41,7 @@ def _reports(root: Path) -> dict[str, Path]:
     motorcycle = {"size": [500, 741], "valid_pixels": 300000, "threads": 2, "device": "cpu",
                   "methods": {"ours": row, "sgbm": row, "sgbm-untuned": row}}
     bins = {k: {"pixels": 10, "epe": 1.0 + i, "bad2": 5.0 * (i + 1)} for i, k in enumerate(("low", "mid", "high"))}
-    held_out = {"recipe": "configs/cpu_recipe_gwcnet-g-192.yaml", "pairs": 16, "mask_max": 192.0, "high_from": 171.0,
+    held_out = {"recipe": "configs/cpu_recipe-192_gwcnet-g.yaml", "pairs": 16, "mask_max": 192.0, "high_from": 171.0,
                 "rows": [{"model": "new", "max_disp": 192, "all": _metrics(3.0), "by_range": bins}]}
     speed = {"cpu": "AMD EPYC", "threads": 2, "results": {"reference": {"max_disp": 96, "median_s": 10.0, "ratio": 1.0, "peak_gb": 1.5},
                                                           "new": {"max_disp": 192, "median_s": 15.0, "ratio": 1.5, "peak_gb": 2.0}}}

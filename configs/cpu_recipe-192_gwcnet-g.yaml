@@ -8,7 +8,7 @@
 #  - 96x320 crops: a 150 px shift keeps 170 of the 320 columns with their match inside the crop;
 #  - AdamW 5e-4 with a short warm-up and a cosine decay; each session resumes it with --resume latest, or
 #    restarts from the newest shipped weights with init_from and a fresh schedule.
-# Run: python scripts/train.py --config configs/cpu_recipe_gwcnet-g-192.yaml
+# Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
 
 # ---- model
 backbone: gwcnet-g
