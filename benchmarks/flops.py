@@ -28,7 +28,9 @@ from torch.utils.flop_counter import FlopCounterMode
 @contextlib.contextmanager
 def counting_cost_volumes(counter: dict) -> Iterator[dict]:
     """While active, every group-wise correlation volume built by a backbone adds its FLOPs to
-    ``counter["cost_volume"]`` (the backbones import ``gwc_volume`` by name: it is wrapped in each)."""
+    ``counter["cost_volume"]`` (the backbones import ``gwc_volume`` by name: it is wrapped in each): one
+    product and one sum per channel at every column that has a partner, ``2 * B * C * h * (w - |s|)`` for
+    each shift ``s`` (the columns without one are zeros, not computed)."""
     import sg_stereo.backbones.igev as igev
     import sg_stereo.backbones.layers as layers
 
@@ -39,7 +41,8 @@ def counting_cost_volumes(counter: dict) -> Iterator[dict]:
 
         def wrapped(left, right, num_bins, num_groups, shift0=0, *args, _original=original, **kwargs):
             b, c, h, w = left.shape
-            counter["cost_volume"] += 2 * b * c * num_bins * h * w
+            overlap = sum(max(w - abs(shift0 + i), 0) for i in range(num_bins))
+            counter["cost_volume"] += 2 * b * c * h * overlap
             return _original(left, right, num_bins, num_groups, shift0, *args, **kwargs)
 
         originals[module] = original

@@ -23,8 +23,11 @@ one warm-up pass; the time is the median of ``--repeats`` passes. Variants:
 Printed per backbone and size: time, ratio to ``eager``, the forward's GFLOP (``benchmarks/flops.py``:
 convolutions, matrix products and correlation volumes; the optimised variants compute the same network, so
 they share their eager variant's count), the GFLOP/s reached and its fraction of the machine's practical
-fp32 peak (the better of a 4096x4096 GEMM and a channels-last 32->32 3x3x3 Conv3d through torch, measured
-at the start of the run with the same threads), peak RSS, and the max |disparity - eager| in px.
+fp32 peak (the better of a 4096x4096 GEMM and a channels-last 32->32 3x3x3 Conv3d through torch, with the same
+threads, measured again right before every timed pass; each pass's rate is divided by its own peak and the
+median taken, since a shared machine's speed drifts within a run), peak RSS (of the warm-up pass, the same
+forward, read before any peak measurement), and the max |disparity - eager| in px. With two or more sizes it
+also prints the largest image that fits ``--memory-gb`` in one pass (peak RSS fitted linearly in the pixels).
 """
 
 from __future__ import annotations
@@ -92,6 +95,8 @@ def worker(args: argparse.Namespace) -> None:
     import numpy as np
     import torch
 
+    sys.path.insert(0, str(REPO / "benchmarks"))
+
     from sg_stereo.optimization import optimize_for_inference
 
     torch.set_num_threads(args.threads)
@@ -119,16 +124,20 @@ def worker(args: argparse.Namespace) -> None:
             return model.disparity_and_uncertainty(left, right)[0]
         return model(left, right).disparity
 
-    times = []
+    from flops import machine_peak
+
+    times, peaks = [], []
     with torch.inference_mode():
-        disparity = run()  # warm-up
-        for _ in range(args.repeats):
+        disparity = run()  # warm-up: the same forward as the timed passes, and its peak RSS is the one reported
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # before the GEMMs below, whose buffers stay
+    for _ in range(args.repeats):
+        peaks.append(machine_peak(args.threads, repeats=2)["peak"])  # right before each pass: the machine drifts
+        with torch.inference_mode():
             start = time.perf_counter()
             disparity = run()
             times.append(time.perf_counter() - start)
     np.save(args.save, disparity.float().numpy())
-    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"times": times, "peak_gb": peak_kb / 1024**2}))
+    print(json.dumps({"times": times, "machine_peaks": peaks, "peak_gb": peak_kb / 1024**2}))
 
 
 def profile(backbone: str, size: tuple[int, int], threads: int, iters: int) -> list[tuple[str, float]]:
@@ -171,6 +180,7 @@ def measure(backbone: str, size: tuple[int, int], variant: str, args: argparse.N
         return {"error": proc.stderr.strip().splitlines()[-1] if proc.stderr.strip() else f"exit {proc.returncode}"}
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     result["median"] = statistics.median(result["times"])
+    result["peak"] = statistics.median(result["machine_peaks"])
     result["save"] = save
     return result
 
@@ -193,6 +203,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--iters", type=int, default=16, help="IGEV GRU iterations (the paper times 16)")
     p.add_argument("--profile", action="store_true", help="per-stage breakdown of the eager path at the largest size")
+    p.add_argument("--memory-gb", type=float, default=8.0,
+                   help="with two or more sizes: the largest image that fits this much memory in one pass (default 8)")
     p.add_argument("--no-bf16", action="store_true", help="skip the bf16 variant even on a CPU with native bf16")
     p.add_argument("--variants", nargs="+", default=None, help="measure only these variants (eager is always measured)")
     # worker mode (one measurement per process)
@@ -232,10 +244,12 @@ def main(argv=None) -> int:
     print(f"# inference speed: {cpu_info()[0]} ({isa}), batch 1, {args.threads} threads, median of {args.repeats} "
           f"after a warm-up, IGEV {args.iters} iterations; native bf16: {cpu_has_native_bf16()}")
     print(f"# practical fp32 peak at {args.threads} threads: 4096^2 GEMM {peak['gemm'] / 1e9:.1f} GFLOP/s, channels-last "
-          f"Conv3d 32->32 3x3x3 on [1, 32, 48, 64, 128] {peak['conv3d'] / 1e9:.1f} GFLOP/s")
-    print("| backbone | size | variant | time (s) | x eager | GFLOP | GFLOP/s | of peak | peak RSS (GB) | "
+          f"Conv3d 32->32 3x3x3 on [1, 32, 48, 64, 128] {peak['conv3d'] / 1e9:.1f} GFLOP/s at the start; measured "
+          "again right before every timed pass: 'of peak' is the median over the passes of each pass's rate "
+          "against that peak, 'peak' the median of those peaks")
+    print("| backbone | size | variant | time (s) | x eager | GFLOP | GFLOP/s | of peak | peak (GFLOP/s) | peak RSS (GB) | "
           "max abs d-disp to eager (px) |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     summary = []
     with tempfile.TemporaryDirectory() as tmp:
         for backbone in args.backbones:
@@ -249,18 +263,23 @@ def main(argv=None) -> int:
                 reference = np.load(eager["save"]) if "save" in eager else None
                 for v, r in results.items():
                     if "error" in r:
-                        print(f"| {backbone} | {size[0]}x{size[1]} | {v} | failed: {r['error']} | | | | | | |")
+                        print(f"| {backbone} | {size[0]}x{size[1]} | {v} | failed: {r['error']} | | | | | | | |")
                         continue
                     ratio = r["median"] / eager["median"] if "median" in eager else float("nan")
                     diff = "" if v.startswith("sg-") or reference is None else f"{np.abs(np.load(r['save']) - reference).max():.2e}"
                     flop = counts.get("sg-eager" if v.startswith("sg-") else "eager")
-                    rate = "" if not flop else f"{flop / r['median'] / 1e9:.1f} | {flop / r['median'] / peak['peak']:.0%}"
+                    # each pass's rate against the peak measured right before it, the median over the passes
+                    share = statistics.median(flop / t / p for t, p in zip(r["times"], r["machine_peaks"])) if flop else 0
+                    rate = "" if not flop else f"{flop / r['median'] / 1e9:.1f} | {share:.0%}"
                     print(f"| {backbone} | {size[0]}x{size[1]} | {v} | {r['median']:.2f} | {ratio:.2f} | "
-                          f"{'' if not flop else f'{flop / 1e9:.0f}'} | {rate or ' | '} | {r['peak_gb']:.2f} | {diff} |", flush=True)
+                          f"{'' if not flop else f'{flop / 1e9:.0f}'} | {rate or ' | '} | {r['peak'] / 1e9:.1f} | "
+                          f"{r['peak_gb']:.2f} | {diff} |", flush=True)
                     summary.append({"backbone": backbone, "size": size, "variant": v, "seconds": r["median"],
-                                    "ratio": ratio, "peak_gb": r["peak_gb"], "flops": flop})
+                                    "ratio": ratio, "peak_gb": r["peak_gb"], "flops": flop,
+                                    "machine_peak": r["peak"]})
     if len(sizes) > 1:
-        print("\n## largest image in 16 GB (peak RSS linear in the pixel count, fitted on the sizes above)")
+        print(f"\n## largest image in {args.memory_gb:g} GB in one pass (peak RSS linear in the pixel count, fitted on "
+              "the sizes above; StereoPredictor(max_megapixels=...) tiles bound it: benchmarks/tiled_inference.py)")
         for backbone in args.backbones:
             for variant in ("eager", "optimized"):
                 points = [(r["size"][0] * r["size"][1], r["peak_gb"]) for r in summary
@@ -269,7 +288,7 @@ def main(argv=None) -> int:
                     continue
                 (p0, m0), (p1, m1) = points[0], points[-1]
                 slope = (m1 - m0) / (p1 - p0)
-                pixels = (16.0 - m0) / slope + p0 if slope > 0 else float("inf")
+                pixels = (args.memory_gb - m0) / slope + p0 if slope > 0 else float("inf")
                 side = (pixels / 3.25) ** 0.5  # a KITTI-like aspect ratio, W = 3.25 H
                 print(f"- {backbone} {variant}: {slope * 1e6:.2f} GB per megapixel; about {pixels / 1e6:.1f} MP, "
                       f"e.g. {int(side) // 32 * 32}x{int(side * 3.25) // 32 * 32}")

@@ -26,8 +26,9 @@ is traced:
   export resolution (memory only; the values do not depend on it).
 
 The exporter is PyTorch's TorchScript-based ``torch.onnx.export(..., dynamo=False)`` at opset 17 (IGEV's
-``grid_sample`` needs >= 16). The cost volumes gather one slice per shift (``sg_stereo.ops.shifted_right``),
-which exports with a symbolic width (``Tensor.unfold`` would not). The dynamo exporter (``dynamo=True``) was tried as
+``grid_sample`` needs >= 16). Under tracing the cost volumes gather one slice per shift
+(``sg_stereo.ops.shifted_right``), which exports with a symbolic width (``Tensor.unfold`` would not); eager
+calls write each shift's overlap into the volume instead, the same values. The dynamo exporter (``dynamo=True``) was tried as
 well: MSNet2D took about 2 minutes on 2 CPU cores, and its dynamic GwcNet-g/MSNet3D graphs kept the traced
 width (ONNX Runtime failed on another size).
 

@@ -96,18 +96,39 @@ def column_mask(width: int, num_bins: int, shift0: int = 0, device=None) -> torc
     return (x - s >= 0) & (x - s < width)
 
 
+def _tracing() -> bool:
+    """Whether the call is being traced (ONNX export or TorchScript): the volumes then take their
+    slice-per-shift form, whose graph keeps the width symbolic."""
+    return torch.jit.is_tracing() or torch.onnx.is_in_onnx_export()
+
+
+def _overlap(s: int, w: int) -> tuple[slice, slice]:
+    """The left and right columns that meet at shift ``s`` (left ``x`` with right ``x - s``)."""
+    return (slice(s, w), slice(0, w - s)) if s >= 0 else (slice(0, w + s), slice(-s, w))
+
+
 def concat_volume(left: torch.Tensor, right: torch.Tensor, num_bins: int, shift0: int = 0) -> torch.Tensor:
     """Concatenation volume (PSMNet): ``[B, 2C, N, h, w]``.
 
     Channels ``0..C-1`` hold the left features, ``C..2C-1`` the right features at ``x - s``; both
-    halves are 0 at columns with no partner.
+    halves are 0 at columns with no partner. Every shift's overlap is written once into the zeroed volume
+    (no stacked or concatenated copies); under tracing the same values come from one slice per shift.
     """
     _check_pair(left, right)
     n = num_bins
-    mask = column_mask(left.shape[-1], n, shift0, left.device).to(left.dtype)  # [N, 1, w]
-    lv = left.contiguous().unsqueeze(2) * mask
-    rv = shifted_right(right, n, shift0)
-    return torch.cat([lv, rv], dim=1)
+    if _tracing():
+        mask = column_mask(left.shape[-1], n, shift0, left.device).to(left.dtype)  # [N, 1, w]
+        lv = left.contiguous().unsqueeze(2) * mask
+        return torch.cat([lv, shifted_right(right, n, shift0)], dim=1)
+    b, c, h, w = left.shape
+    out = left.new_zeros(b, 2 * c, n, h, w)
+    for i in range(n):
+        s = shift0 + i
+        if abs(s) < w:
+            cols, rcols = _overlap(s, w)
+            out[:, :c, i, :, cols] = left[..., cols]
+            out[:, c:, i, :, cols] = right[..., rcols]
+    return out
 
 
 def gwc_volume(left: torch.Tensor, right: torch.Tensor, num_bins: int, num_groups: int, shift0: int = 0,
@@ -115,14 +136,28 @@ def gwc_volume(left: torch.Tensor, right: torch.Tensor, num_bins: int, num_group
     """Group-wise correlation volume (GwcNet, MSNet3D, IGEV): ``[B, G, N, h, w]``.
 
     ``out[:, g, i, :, x]`` is the **mean** over group ``g``'s ``C / G`` consecutive channels of
-    ``left[..., x] * right[..., x - s]``; 0 at columns with no partner. Shifts are processed in chunks
-    so that the ``[B, C, n, h, w]`` product never exceeds ``max_chunk_elements`` elements.
+    ``left[..., x] * right[..., x - s]``; 0 at columns with no partner. Each shift multiplies only its
+    overlapping columns and writes their group means into the zeroed volume, so the largest temporary is
+    one shift's ``[B, C, h, w]`` product (2.7x faster than gathering the shifted features first, at
+    GwcNet-g's 320 channels and 384x1248 input, with the same values: ``docs/performance.md``). Under
+    tracing the shifts are gathered in chunks whose ``[B, C, n, h, w]`` product stays under
+    ``max_chunk_elements`` elements.
     """
     _check_pair(left, right)
     left = left.contiguous()  # a channels-last input would make the broadcast product below slow
     b, c, h, w = left.shape
     if c % num_groups:
         raise ValueError(f"{c} feature channels cannot be split into {num_groups} groups")
+    if not _tracing():
+        right = right.contiguous()
+        out = left.new_zeros(b, num_groups, num_bins, h, w)
+        for i in range(num_bins):
+            s = shift0 + i
+            if abs(s) < w:
+                cols, rcols = _overlap(s, w)
+                prod = left[..., cols] * right[..., rcols]  # [B, C, h, w - |s|]
+                out[:, :, i, :, cols] = prod.unflatten(1, (num_groups, -1)).mean(dim=2)
+        return out
     # The chunking is plain Python ints: under ONNX tracing the sizes are traced values, and a chunk length
     # derived from them would make the shifts and paddings of every chunk depend on the input size (wrong
     # values, or a failed Reshape, at any other size). An exported graph keeps its export size's chunks.
@@ -245,7 +280,10 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
     Every band of ``4 k`` output rows is upsampled from its ``k`` quarter-resolution rows plus one halo
     row on each side; the upsampling factor stays exactly 4, so the interpolation weights and neighbours
     are those of the whole-image call (the halo's own output rows, where the band's clamping differs,
-    are dropped). Inference only (no log-probability, no distribution returned).
+    are dropped). ``trilinear`` runs as a bilinear upsampling of the ``N`` bins followed by one
+    ``[4N, N]`` matrix product over the bins (the same weights, 2x faster than ``upsample_trilinear3d`` on
+    a GwcNet-g band at 384x1248; float rounding aside, the same values: ``tests/test_ops.py``); the mean
+    and the variance share one buffer. Inference only (no log-probability, no distribution returned).
 
     Args:
         logits: ``[B, N, h, w]`` quarter-resolution logits with ``size == (4 h, 4 w)``.
@@ -255,16 +293,43 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
     if tuple(size) != (4 * h, 4 * w):
         raise ValueError(f"regress_moments needs size == 4 x the logits' size {(h, w)}, got {tuple(size)}")
     k = max(1, rows_per_chunk // 4)
+    n = logits.shape[1]
+    values = bin_disparities(n, d_ext, interpolation, device=logits.device, dtype=logits.dtype).view(1, -1, 1, 1)
+    depth = _linear_upsampling_matrix(n, 4 * n, logits.dtype, logits.device) if interpolation == "trilinear" else None
     disparities, stds = [], []
     for top in range(0, h, k):
         lo, hi = max(top - 1, 0), min(top + k + 1, h)
-        band = upsample_logits(logits[:, :, lo:hi], (4 * (hi - lo), 4 * w), interpolation)
+        rows = (4 * (hi - lo), 4 * w)
+        if depth is None:
+            band = upsample_logits(logits[:, :, lo:hi], rows, interpolation)
+        else:  # trilinear = bilinear in (h, w), then linear in the bins: a [4N, N] matrix product
+            planar = F.interpolate(logits[:, :, lo:hi], size=rows, mode="bilinear", align_corners=False)
+            band = (depth @ planar.flatten(2)).unflatten(2, rows)
         keep = band[:, :, 4 * (top - lo): 4 * (top - lo) + 4 * (min(top + k, h) - top)]
         prob = F.softmax(keep, dim=1)
-        values = bin_disparities(logits.shape[1], d_ext, interpolation, device=prob.device, dtype=prob.dtype)
-        disparities.append(expectation(prob, values))
-        stds.append(uncertainty(prob, values))
+        # the mean and variance of expectation() and uncertainty(), the same operations in one buffer
+        buffer = prob * values
+        mean = buffer.sum(dim=1, keepdim=True)
+        torch.sub(values, mean, out=buffer)
+        variance = buffer.square_().mul_(prob).sum(dim=1)
+        disparities.append(mean.squeeze(1))
+        stds.append(variance.clamp_min(0).sqrt())
     return torch.cat(disparities, dim=1), torch.cat(stds, dim=1)
+
+
+def _linear_upsampling_matrix(n_in: int, n_out: int, dtype: torch.dtype, device=None) -> torch.Tensor:
+    """``[n_out, n_in]``: the weights of 1D linear interpolation with ``align_corners=False``, as
+    ``F.interpolate`` computes them (source position ``(i + 0.5) n_in / n_out - 0.5``, clamped at 0; the
+    last sample repeats past the end)."""
+    src = ((torch.arange(n_out, dtype=torch.float64) + 0.5) * (n_in / n_out) - 0.5).clamp_min(0)
+    i0 = src.floor().long().clamp(max=n_in - 1)
+    i1 = (i0 + 1).clamp(max=n_in - 1)
+    frac = src - i0
+    matrix = torch.zeros(n_out, n_in, dtype=torch.float64)
+    rows = torch.arange(n_out)
+    matrix.index_put_((rows, i0), 1 - frac, accumulate=True)
+    matrix.index_put_((rows, i1), frac, accumulate=True)
+    return matrix.to(device=device, dtype=dtype)
 
 
 def warp_right_to_left(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

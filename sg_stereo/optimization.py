@@ -5,16 +5,21 @@
 
 * **BatchNorm folded into the convolution before it** (``Conv -> BN`` pairs inside ``nn.Sequential``s,
   which is how every PSMNet / GwcNet / MSNet block and most IGEV blocks are built, transposed
-  convolutions included): one pass over each activation less.
+  convolutions included, and blocks that define ``fold_batchnorm()``, IGEV's ``BasicConv``): one pass over
+  each activation less.
 * **Depth-strided 3D convolutions as 2D convolutions**: a ``Conv3d`` whose depth kernel equals its depth
   stride (no depth padding) reads disjoint depth windows, so it is a ``Conv2d`` over ``C * k_d`` channels
   per output depth (MSNet2D's learned per-shift volume; oneDNN's 2D kernels are much faster there).
 * **Channels-last layouts** (``channels_last`` for 2D, ``channels_last_3d`` for 3D convolutions): the
   oneDNN kernels read NHWC / NDHWC without reordering the tensors at every call.
+* **3D convolutions always on oneDNN** (:class:`OneDNNConv3d`): for a batch of one, PyTorch runs a
+  convolution on its native im2col kernel when ``N * C * D * H <= 20480``, a threshold meant for 4D inputs
+  that sends whole cost volumes there (IGEV's and PSMNet's coarse levels at KITTI size: 5-9x slower).
 
 The full-resolution regression is the other cost at inference; :meth:`SGStereoModel.disparity_and_uncertainty`
-computes it in bands of rows (:func:`sg_stereo.ops.regress_moments`), bit-identical to the whole-image
-soft-argmax. The optimised copy is for ``eval()`` only: folded BatchNorm cannot train.
+computes it in bands of rows (:func:`sg_stereo.ops.regress_moments`; trilinear as a bilinear upsampling and
+one matrix product over the bins), equal to the whole-image soft-argmax up to float rounding. The optimised
+copy is for ``eval()`` only: folded BatchNorm cannot train.
 """
 
 from __future__ import annotations
@@ -27,7 +32,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .cpu import cpu_has_native_bf16  # re-exported: its one home is sg_stereo/cpu.py
 
-__all__ = ["auto_dtype", "cpu_has_native_bf16", "fold_batchnorm", "optimize_for_inference", "use_channels_last"]
+__all__ = ["OneDNNConv3d", "auto_dtype", "cpu_has_native_bf16", "conv3d_on_onednn", "fold_batchnorm",
+           "optimize_for_inference", "use_channels_last"]
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
@@ -35,8 +41,13 @@ _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
 
 def fold_batchnorm(module: nn.Module) -> int:
     """Fold every eval-mode ``BatchNorm`` that directly follows a convolution inside an ``nn.Sequential``
-    into that convolution (in place; the BatchNorm becomes ``nn.Identity``). Returns how many were folded."""
+    into that convolution (in place; the BatchNorm becomes ``nn.Identity``), and ask every submodule that
+    defines ``fold_batchnorm()`` (a block that applies its own conv and BatchNorm in ``forward``, such as
+    IGEV's ``BasicConv``) to fold itself. Returns how many were folded."""
     folded = 0
+    for block in module.modules():
+        if block is not module and callable(getattr(block, "fold_batchnorm", None)):
+            folded += int(block.fold_batchnorm())
     for parent in module.modules():
         if not isinstance(parent, nn.Sequential):
             continue
@@ -94,6 +105,49 @@ def depth_windows_as_2d(module: nn.Module) -> int:
     return replaced
 
 
+class OneDNNConv3d(nn.Module):
+    """A ``Conv3d`` that runs on oneDNN (``aten::mkldnn_convolution``) for float32 CPU inputs of any size,
+    and as the original convolution otherwise (bfloat16, whose oneDNN path needs AVX-512 or AVX-NE-CONVERT
+    and is PyTorch's to choose; float64; other devices).
+
+    ``[B, C, D, H, W] -> [B, C_out, D', H', W']``, the same sums as the wrapped convolution (float rounding
+    aside). PyTorch's own choice sends a batch-one input with ``N * C * D * H <= 20480`` to its native kernel
+    whatever ``W`` is; at IGEV's ``[1, 16, 24, 48, 156]`` that kernel takes 0.31 s against 0.03-0.04 s on
+    oneDNN (2-core AMD EPYC, ``docs/performance.md``).
+    """
+
+    def __init__(self, conv: nn.Conv3d) -> None:
+        super().__init__()
+        self.conv = conv
+
+    @staticmethod
+    def applies(conv: nn.Module) -> bool:
+        return (type(conv) is nn.Conv3d and conv.padding_mode == "zeros" and not isinstance(conv.padding, str)
+                and torch.backends.mkldnn.is_available())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        conv = self.conv
+        if x.device.type != "cpu" or x.dtype != torch.float32 or conv.weight.dtype != torch.float32:
+            return conv(x)
+        if conv.weight.is_contiguous(memory_format=torch.channels_last_3d):
+            x = x.contiguous(memory_format=torch.channels_last_3d)
+        return torch.ops.aten.mkldnn_convolution(x, conv.weight, conv.bias, list(conv.padding), list(conv.stride),
+                                                 list(conv.dilation), conv.groups)
+
+
+def conv3d_on_onednn(module: nn.Module) -> int:
+    """Wrap every plain ``Conv3d`` in :class:`OneDNNConv3d` (in place); returns how many."""
+    wrapped = 0
+    for parent in list(module.modules()):
+        if isinstance(parent, OneDNNConv3d):
+            continue
+        for name, child in list(parent.named_children()):
+            if OneDNNConv3d.applies(child):
+                setattr(parent, name, OneDNNConv3d(child))
+                wrapped += 1
+    return wrapped
+
+
 def _to_channels_last(module: nn.Module, inputs: tuple) -> tuple:
     x = inputs[0]
     fmt = torch.channels_last if x.dim() == 4 else torch.channels_last_3d
@@ -118,15 +172,16 @@ def use_channels_last(module: nn.Module, dims: tuple[int, ...] = (2, 3)) -> int:
 
 def optimize_for_inference(model, fold: bool = True, channels_last: bool = True):
     """An ``eval()`` copy of ``model`` (an :class:`~sg_stereo.SGStereoModel`) with BatchNorm folded,
-    depth-strided 3D convolutions as 2D ones and channels-last convolutions (of the dimensions the
-    backbone's ``channels_last_dims`` names; measured per backbone); ``model`` itself is left unchanged. The copy is marked
-    ``is_inference_optimized`` and refuses ``train()``."""
+    depth-strided 3D convolutions as 2D ones, channels-last convolutions (of the dimensions the backbone's
+    ``channels_last_dims`` names; measured per backbone) and every 3D convolution on oneDNN; ``model``
+    itself is left unchanged. The copy is marked ``is_inference_optimized`` and refuses ``train()``."""
     optimized = copy.deepcopy(model).eval()
     if fold:
         fold_batchnorm(optimized)
     depth_windows_as_2d(optimized)
     if channels_last:
         use_channels_last(optimized, getattr(model, "channels_last_dims", (2, 3)))
+    conv3d_on_onednn(optimized)
     for p in optimized.parameters():
         p.requires_grad_(False)
     optimized.is_inference_optimized = True

@@ -68,12 +68,19 @@ class ElementCounter(TorchDispatchMode):
 
 
 def test_correlation_volume_counted_by_hand():
-    """The wrapper's 2 * B * C * N * h * w equals the products and sums gwc_volume really computes."""
+    """The wrapper's 2 * B * C * h * sum(w - |s|) equals the products and sums gwc_volume really computes
+    (only the columns that have a partner)."""
     left, right = torch.randn(2, 16, 6, 20), torch.randn(2, 16, 6, 20)
     counter = ElementCounter()
     with counter:
         gwc_volume(left, right, num_bins=7, num_groups=4, shift0=-2)
-    assert counter.flops == 2 * 2 * 16 * 7 * 6 * 20
+    assert counter.flops == 2 * 2 * 16 * 6 * sum(20 - abs(s) for s in range(-2, 5))
+    counts: dict = {}
+    with flops.counting_cost_volumes(counts):
+        import sg_stereo.backbones.layers as layers
+
+        layers.gwc_volume(left, right, 7, 4, -2)
+    assert counts["cost_volume"] == counter.flops
 
 
 def test_every_backbone_is_counted_and_gwcnet_includes_its_volume():
@@ -81,8 +88,8 @@ def test_every_backbone_is_counted_and_gwcnet_includes_its_volume():
     model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=64, d_ext=0)).eval()
     x = torch.rand(1, 3, 64, 128)
     counts = flops.count_flops(model, x, x)
-    # GwcNet-g's volume: 320 feature channels, 16 quarter-resolution bins, 16 x 32 positions
-    assert counts["cost_volume"] == 2 * 320 * 16 * 16 * 32
+    # GwcNet-g's volume: 320 feature channels, 16 quarter-resolution bins (shifts 0..15), 16 x 32 positions
+    assert counts["cost_volume"] == 2 * 320 * 16 * sum(32 - s for s in range(16))
     assert counts["total"] == counts["conv_and_matmul"] + counts["cost_volume"]
     assert {"convolution"} <= set(counts["by_op"]) and counts["conv_and_matmul"] > 10 * counts["cost_volume"]
     # the wrapper is removed again

@@ -37,6 +37,7 @@ from sg_stereo.inference import (
     predict,
 )
 from sg_stereo.ops import uncertainty
+from sg_stereo.optimization import OneDNNConv3d
 
 REPO = Path(__file__).resolve().parents[1]
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
@@ -568,18 +569,45 @@ def test_optimized_predictor_equals_the_plain_forward(backbone, extra):
     fast, plain = StereoPredictor(model), StereoPredictor(model, optimize=False)
     a, b = fast(left, right), plain(left, right)
     # the default really ran the optimised copy (built on the first call), BatchNorm folded where it follows
-    # a convolution (all of them but IGEV's)
+    # a convolution (all of them but those of IGEV's feature and context encoders; its BasicConv blocks fold
+    # themselves) and every 3D convolution on oneDNN
     assert fast._optimized is not None and plain._optimized is None
     optimized = fast._optimized[1]
     assert optimized is not model and getattr(optimized, "is_inference_optimized", False)
     if backbone != "igev":
         assert not any(isinstance(m, (nn.BatchNorm2d, nn.BatchNorm3d)) for m in optimized.modules())
+    assert not any(getattr(m, "use_bn", False) for m in optimized.modules())
+    assert any(hasattr(m, "use_bn") for m in optimized.modules()) == (backbone == "igev")
+    wrapped = {id(m.conv) for m in optimized.modules() if isinstance(m, OneDNNConv3d)}
+    assert all(id(m) in wrapped for m in optimized.modules() if type(m) is nn.Conv3d)
     np.testing.assert_allclose(a.disparity, b.disparity, atol=1e-3, rtol=0)
     np.testing.assert_allclose(a.uncertainty, b.uncertainty, atol=1e-3, rtol=0)
     with torch.no_grad():
         for p in model.parameters():
             p.mul_(0.5)  # e.g. an optimiser step between two evaluations
     np.testing.assert_allclose(fast(left, right).disparity, plain(left, right).disparity, atol=1e-3, rtol=0)
+
+
+@pytest.mark.parametrize("kernel, stride, padding, bias, channels_last", [
+    (3, 1, 1, False, False), (3, 2, 1, True, True), (1, 1, 0, False, True), ((1, 3, 3), 1, (0, 1, 1), True, False)])
+def test_onednn_conv3d_equals_the_convolution(kernel, stride, padding, bias, channels_last):
+    """``OneDNNConv3d`` computes its convolution: float32 on oneDNN where PyTorch itself would pick the
+    native kernel (``N * C * D * H = 1 * 8 * 6 * 10 <= 20480``), to float rounding, and float64 (the
+    fallback the float64 fidelity tests run) exactly."""
+    torch.manual_seed(5)
+    conv = nn.Conv3d(8, 6, kernel, stride=stride, padding=padding, bias=bias).eval()
+    x = torch.randn(1, 8, 6, 10, 40)
+    if channels_last:
+        conv.weight.data = conv.weight.data.contiguous(memory_format=torch.channels_last_3d)
+    fast = OneDNNConv3d(conv)
+    with torch.inference_mode():
+        expected, got = conv(x), fast(x)
+        assert got.shape == expected.shape
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+        conv64 = conv.double()
+        assert torch.equal(OneDNNConv3d(conv64)(x.double()), conv64(x.double()))
+    assert not OneDNNConv3d.applies(nn.Conv3d(2, 2, 3, padding=1, padding_mode="reflect"))
+    assert not OneDNNConv3d.applies(nn.ConvTranspose3d(2, 2, 3))
 
 
 def _cpu_flags() -> set[str]:

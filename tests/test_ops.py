@@ -4,6 +4,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from sg_stereo import ops
 from sg_stereo.ops import (
     bin_disparities,
     bin_to_disparity,
@@ -12,6 +13,7 @@ from sg_stereo.ops import (
     gwc_volume,
     interlaced_volume,
     regress,
+    regress_moments,
     shifted_right,
     uncertainty,
 )
@@ -31,8 +33,16 @@ def naive_pairs(left, right, num_bins, shift0):
     return lv, rv
 
 
+@pytest.fixture(params=[False, True], ids=["direct", "traced"])
+def volume_path(request, monkeypatch):
+    """Run a test on both forms of the volumes: the per-shift writes (eager) and the slice-per-shift
+    gathers they take under tracing (ONNX export)."""
+    monkeypatch.setattr(ops, "_tracing", lambda: request.param)
+    return request.param
+
+
 @pytest.mark.parametrize("shift0", [0, -3, 2])
-def test_concat_volume_equals_naive_loop(shift0):
+def test_concat_volume_equals_naive_loop(shift0, volume_path):
     torch.manual_seed(0)
     left, right = torch.randn(2, 5, 3, 11), torch.randn(2, 5, 3, 11)
     lv, rv = naive_pairs(left, right, 9, shift0)
@@ -40,7 +50,7 @@ def test_concat_volume_equals_naive_loop(shift0):
 
 
 @pytest.mark.parametrize("shift0", [0, -4])
-def test_gwc_volume_equals_naive_loop(shift0):
+def test_gwc_volume_equals_naive_loop(shift0, volume_path):
     torch.manual_seed(1)
     left, right = torch.randn(2, 12, 3, 13), torch.randn(2, 12, 3, 13)
     lv, rv = naive_pairs(left, right, 10, shift0)
@@ -48,8 +58,27 @@ def test_gwc_volume_equals_naive_loop(shift0):
     got = gwc_volume(left, right, 10, 4, shift0)
     assert got.shape == (2, 4, 10, 3, 13)
     assert torch.allclose(got, expected, atol=1e-6)
-    # chunking over shifts gives the same volume
+    # chunking over shifts (the traced form) gives the same volume
     assert torch.allclose(gwc_volume(left, right, 10, 4, shift0, max_chunk_elements=1), got, atol=1e-7)
+
+
+@pytest.mark.parametrize("volume", ["gwc", "concat"])
+def test_volume_forms_agree_in_value_and_gradient(volume, monkeypatch):
+    """The per-shift writes and the gathered form give the same volume and the same gradients (training
+    runs the first), also with shifts past the width (columns with no partner at all)."""
+    torch.manual_seed(3)
+    left0, right0 = torch.randn(2, 8, 3, 7, dtype=torch.float64), torch.randn(2, 8, 3, 7, dtype=torch.float64)
+    weight = torch.randn(2, 4 if volume == "gwc" else 16, 10, 3, 7, dtype=torch.float64)
+    results = []
+    for traced in (False, True):
+        monkeypatch.setattr(ops, "_tracing", lambda traced=traced: traced)
+        left, right = left0.clone().requires_grad_(), right0.clone().requires_grad_()
+        v = gwc_volume(left, right, 10, 4, -2) if volume == "gwc" else concat_volume(left, right, 10, -2)
+        (v * weight).sum().backward()
+        results.append((v.detach(), left.grad, right.grad))
+    for a, b in zip(*results):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+    assert (results[0][0][:, :, -1] == 0).all()  # shift 7 = the width: no column has a partner
 
 
 def test_official_zero_columns():
@@ -116,6 +145,47 @@ def test_trilinear_regression_with_no_extension_is_the_plain_soft_argmax():
     expected = torch.sum(p * torch.arange(192.0).view(1, 192, 1, 1), 1)
     torch.testing.assert_close(reg.disparity, expected, rtol=1e-6, atol=1e-5)  # the formula, not the same ops
     assert reg.probability.shape == (2, 192, 16, 32)
+
+
+@pytest.mark.parametrize("interpolation, d_ext, bins, rows, exact", [
+    ("trilinear", 0, 48, 32, False), ("trilinear", 16, 12, 8, False), ("bilinear", 16, 56, 32, True),
+    ("bilinear", 0, 7, 4, False)])
+def test_banded_regression_equals_the_whole_image(interpolation, d_ext, bins, rows, exact):
+    """``regress_moments`` (bands of rows; trilinear as bilinear + a matrix product over the bins) gives
+    the disparity and std of ``regress``'s whole-image distribution: float64 to 1e-12 px, float32 to float
+    rounding, and bit for bit at the SG configuration's 56 bilinear bins (the same operations; with very
+    few bins the reductions' vector tails differ between the band and the whole image)."""
+    torch.manual_seed(7)
+    logits = (3 * torch.randn(2, bins, 11, 9, dtype=torch.float64))
+    size = (44, 36)
+    for dtype in (torch.float64, torch.float32):
+        x = logits.to(dtype)
+        whole = regress(x, size, interpolation, d_ext)
+        std = uncertainty(whole.probability, whole.bin_values)
+        disparity, banded_std = regress_moments(x, size, interpolation, d_ext, rows_per_chunk=rows)
+        assert disparity.shape == std.shape == banded_std.shape == (2, 44, 36)
+        if dtype == torch.float64:
+            torch.testing.assert_close(disparity, whole.disparity, rtol=0, atol=1e-12)
+            torch.testing.assert_close(banded_std, std, rtol=0, atol=1e-12)
+        elif exact:
+            assert torch.equal(disparity, whole.disparity) and torch.equal(banded_std, std)
+        else:
+            torch.testing.assert_close(disparity, whole.disparity, rtol=0, atol=1e-4)
+            torch.testing.assert_close(banded_std, std, rtol=0, atol=1e-4)
+    with pytest.raises(ValueError, match="4 x the logits"):
+        regress_moments(logits, (40, 36), interpolation, d_ext)
+
+
+@pytest.mark.parametrize("n_in", [3, 12, 48, 56])
+def test_linear_upsampling_matrix_is_interpolate(n_in):
+    """The bins' interpolation matrix reproduces ``F.interpolate(mode="linear", align_corners=False)`` x4."""
+    from sg_stereo.ops import _linear_upsampling_matrix
+
+    x = torch.randn(5, n_in, dtype=torch.float64)
+    expected = F.interpolate(x.unsqueeze(1), size=4 * n_in, mode="linear", align_corners=False).squeeze(1)
+    got = x @ _linear_upsampling_matrix(n_in, 4 * n_in, torch.float64).T
+    torch.testing.assert_close(got, expected, rtol=0, atol=1e-14)
+    assert torch.allclose(_linear_upsampling_matrix(n_in, 4 * n_in, torch.float64).sum(1), torch.ones(4 * n_in, dtype=torch.float64))
 
 
 def test_bilinear_regression_keeps_the_quarter_bins():

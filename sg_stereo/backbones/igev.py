@@ -42,6 +42,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 from transformers import initialization as init
 
 from ..configuration_sg import SGConfig
@@ -71,6 +72,15 @@ class BasicConv(nn.Module):
         self.use_relu = relu
         self.conv = conv(cin, cout, kernel_size, stride=stride, padding=padding, bias=False)
         self.bn = (nn.BatchNorm3d if is_3d else nn.BatchNorm2d)(cout)
+
+    def fold_batchnorm(self) -> bool:
+        """Inference: fold the eval-mode BatchNorm into the convolution (``optimize_for_inference``)."""
+        if not self.use_bn or self.bn.training or not self.bn.track_running_stats:
+            return False
+        transposed = isinstance(self.conv, (nn.ConvTranspose2d, nn.ConvTranspose3d))
+        self.conv = fuse_conv_bn_eval(self.conv, self.bn, transpose=transposed)
+        self.bn, self.use_bn = nn.Identity(), False
+        return True
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = self.conv(x)
