@@ -11,9 +11,12 @@ one warm-up pass; the time is the median of ``--repeats`` passes. Variants:
 * ``eager``: ``model(left, right)`` of the official configuration (``d_ext=0``, trilinear, 192 px) with
   the deterministic reference weights of ``tests/reference`` -- the network the fidelity tests prove
   equal to the official code, i.e. the stand-in for the official implementation;
-* ``optimized``: :func:`sg_stereo.optimization.optimize_for_inference` (BatchNorm folded, channels-last)
-  and :meth:`SGStereoModel.disparity_and_uncertainty` (banded regression; it also returns the
-  uncertainty, which ``eager`` does not compute);
+* ``eager-heap``: the same forward inside :func:`sg_stereo.cpu.retained_heap` (freed memory kept in the
+  heap for the pass, then returned), to show how much of the optimised path's gain is that setting alone;
+* ``optimized``: what ``StereoPredictor`` runs by default on the CPU:
+  :func:`sg_stereo.optimization.optimize_for_inference` (BatchNorm folded, channels-last, every 3D
+  convolution on oneDNN) and :meth:`SGStereoModel.disparity_and_uncertainty` (banded regression; it also
+  returns the uncertainty, which ``eager`` does not compute), inside ``retained_heap``;
 * ``sg-eager`` / ``sg-optimized``: the same with the SG configuration (bilinear, ``d_ext=16``: 56 bins
   instead of 48, regressed at 56 bins instead of 192);
 * ``optimized-bf16`` (only where the CPU has native bf16): the optimised path in bfloat16;
@@ -49,7 +52,7 @@ sys.path.insert(0, str(REPO))  # a checkout that was not pip-installed
 from sg_stereo.cpu import cpu_has_native_bf16  # noqa: E402
 
 BACKBONES = ("msnet2d", "gwcnet-g", "psmnet", "igev", "msnet3d")
-VARIANTS = ("eager", "optimized", "sg-eager", "sg-optimized")
+VARIANTS = ("eager", "eager-heap", "optimized", "sg-eager", "sg-optimized")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -117,12 +120,15 @@ def worker(args: argparse.Namespace) -> None:
     scale = 255.0 if model.config.normalization == "0-255" else 1.0
     left, right = (torch.rand(1, 3, h, w) * scale).to(dtype), (torch.rand(1, 3, h, w) * scale).to(dtype)
 
+    from sg_stereo.cpu import retained_heap
+
     def run():
         if args.variant == "onnxruntime":
             return torch.from_numpy(session(left.numpy(), right.numpy())[0])
-        if optimized:
-            return model.disparity_and_uncertainty(left, right)[0]
-        return model(left, right).disparity
+        with retained_heap(optimized or args.variant == "eager-heap"):
+            if optimized:
+                return model.disparity_and_uncertainty(left, right)[0]
+            return model(left, right).disparity
 
     from flops import machine_peak
 

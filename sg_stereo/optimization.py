@@ -14,7 +14,8 @@
   oneDNN kernels read NHWC / NDHWC without reordering the tensors at every call.
 * **3D convolutions always on oneDNN** (:class:`OneDNNConv3d`): for a batch of one, PyTorch runs a
   convolution on its native im2col kernel when ``N * C * D * H <= 20480``, a threshold meant for 4D inputs
-  that sends whole cost volumes there (IGEV's and PSMNet's coarse levels at KITTI size: 5-9x slower).
+  that sends whole cost volumes there (IGEV's and PSMNet's coarse levels at KITTI size: 5-9x slower);
+  the transposed ones too (:class:`OneDNNConvTranspose3d`; PSMNet's coarsest hourglass level).
 
 The full-resolution regression is the other cost at inference; :meth:`SGStereoModel.disparity_and_uncertainty`
 computes it in bands of rows (:func:`sg_stereo.ops.regress_moments`; trilinear as a bilinear upsampling and
@@ -32,7 +33,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .cpu import cpu_has_native_bf16  # re-exported: its one home is sg_stereo/cpu.py
 
-__all__ = ["OneDNNConv3d", "auto_dtype", "cpu_has_native_bf16", "conv3d_on_onednn", "fold_batchnorm",
+__all__ = ["OneDNNConv3d", "OneDNNConvTranspose3d", "auto_dtype", "cpu_has_native_bf16", "conv3d_on_onednn", "fold_batchnorm",
            "optimize_for_inference", "use_channels_last"]
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose2d, nn.ConvTranspose3d)
@@ -135,16 +136,57 @@ class OneDNNConv3d(nn.Module):
                                                  list(conv.dilation), conv.groups)
 
 
+def _has_mkldnn_op(name: str) -> bool:
+    try:
+        getattr(torch.ops.mkldnn, name)
+    except (AttributeError, RuntimeError):
+        return False
+    return True
+
+
+class OneDNNConvTranspose3d(nn.Module):
+    """A ``ConvTranspose3d`` that runs on oneDNN for float32 CPU inputs of any size (PyTorch's
+    ``mkldnn._convolution_transpose_pointwise``, with no post-op), and as the original otherwise.
+
+    ``[B, C, D, H, W] -> [B, C_out, D', H', W']``. The same size rule as for :class:`OneDNNConv3d` sends
+    PSMNet's coarsest hourglass level (``[1, 64, 12, 24, 78]`` at 384x1248, ``N * C * D * H = 18432``) to
+    ``slow_conv_transpose3d``: 0.17 s a call against 0.06-0.09 s on oneDNN (2-core AMD EPYC). A call that
+    passes ``output_size`` runs the original.
+    """
+
+    def __init__(self, conv: nn.ConvTranspose3d) -> None:
+        super().__init__()
+        self.conv = conv
+
+    @staticmethod
+    def applies(conv: nn.Module) -> bool:
+        return (type(conv) is nn.ConvTranspose3d and conv.padding_mode == "zeros" and torch.backends.mkldnn.is_available()
+                and _has_mkldnn_op("_convolution_transpose_pointwise"))
+
+    def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
+        conv = self.conv
+        if (output_size is not None or x.device.type != "cpu" or x.dtype != torch.float32
+                or conv.weight.dtype != torch.float32):
+            return conv(x, output_size)
+        if conv.weight.is_contiguous(memory_format=torch.channels_last_3d):
+            x = x.contiguous(memory_format=torch.channels_last_3d)
+        return torch.ops.mkldnn._convolution_transpose_pointwise(
+            x, conv.weight, conv.bias, list(conv.padding), list(conv.output_padding), list(conv.stride),
+            list(conv.dilation), conv.groups, "none", [], "")
+
+
 def conv3d_on_onednn(module: nn.Module) -> int:
-    """Wrap every plain ``Conv3d`` in :class:`OneDNNConv3d` (in place); returns how many."""
+    """Wrap every plain ``Conv3d`` in :class:`OneDNNConv3d` and every ``ConvTranspose3d`` in
+    :class:`OneDNNConvTranspose3d` (in place); returns how many."""
     wrapped = 0
     for parent in list(module.modules()):
-        if isinstance(parent, OneDNNConv3d):
+        if isinstance(parent, (OneDNNConv3d, OneDNNConvTranspose3d)):
             continue
         for name, child in list(parent.named_children()):
-            if OneDNNConv3d.applies(child):
-                setattr(parent, name, OneDNNConv3d(child))
-                wrapped += 1
+            for wrapper in (OneDNNConv3d, OneDNNConvTranspose3d):
+                if wrapper.applies(child):
+                    setattr(parent, name, wrapper(child))
+                    wrapped += 1
     return wrapped
 
 

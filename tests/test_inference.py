@@ -37,7 +37,7 @@ from sg_stereo.inference import (
     predict,
 )
 from sg_stereo.ops import uncertainty
-from sg_stereo.optimization import OneDNNConv3d
+from sg_stereo.optimization import OneDNNConv3d, OneDNNConvTranspose3d
 
 REPO = Path(__file__).resolve().parents[1]
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
@@ -578,8 +578,8 @@ def test_optimized_predictor_equals_the_plain_forward(backbone, extra):
         assert not any(isinstance(m, (nn.BatchNorm2d, nn.BatchNorm3d)) for m in optimized.modules())
     assert not any(getattr(m, "use_bn", False) for m in optimized.modules())
     assert any(hasattr(m, "use_bn") for m in optimized.modules()) == (backbone == "igev")
-    wrapped = {id(m.conv) for m in optimized.modules() if isinstance(m, OneDNNConv3d)}
-    assert all(id(m) in wrapped for m in optimized.modules() if type(m) is nn.Conv3d)
+    wrapped = {id(m.conv) for m in optimized.modules() if isinstance(m, (OneDNNConv3d, OneDNNConvTranspose3d))}
+    assert all(id(m) in wrapped for m in optimized.modules() if type(m) in (nn.Conv3d, nn.ConvTranspose3d))
     np.testing.assert_allclose(a.disparity, b.disparity, atol=1e-3, rtol=0)
     np.testing.assert_allclose(a.uncertainty, b.uncertainty, atol=1e-3, rtol=0)
     with torch.no_grad():
@@ -610,6 +610,40 @@ def test_onednn_conv3d_equals_the_convolution(kernel, stride, padding, bias, cha
     assert not OneDNNConv3d.applies(nn.ConvTranspose3d(2, 2, 3))
 
 
+@pytest.mark.parametrize("groups, bias, channels_last", [(1, True, True), (1, False, False), (2, True, False)])
+def test_onednn_conv_transpose3d_equals_the_convolution(groups, bias, channels_last):
+    """``OneDNNConvTranspose3d`` computes its transposed convolution (stride 2, output padding 1: the
+    hourglasses' upsampling) to float32 rounding, on oneDNN where PyTorch itself runs
+    ``slow_conv_transpose3d`` (``N * C * D * H = 1 * 8 * 5 * 6 <= 20480``); float64 and an explicit
+    ``output_size`` run the original exactly."""
+    from torch.profiler import ProfilerActivity, profile
+
+    torch.manual_seed(6)
+    conv = nn.ConvTranspose3d(8, 6, 3, stride=2, padding=1, output_padding=1, groups=groups, bias=bias).eval()
+    if channels_last:
+        conv.weight.data = conv.weight.data.contiguous(memory_format=torch.channels_last_3d)
+    x = torch.randn(1, 8, 5, 6, 30)
+    fast = OneDNNConvTranspose3d(conv)
+    with torch.inference_mode():
+        with profile(activities=[ProfilerActivity.CPU]) as plain_run:
+            expected = conv(x)
+        with profile(activities=[ProfilerActivity.CPU]) as fast_run:
+            got = fast(x)
+        assert got.shape == expected.shape == (1, 6, 10, 12, 60)
+        torch.testing.assert_close(got, expected, rtol=1e-5, atol=1e-5)
+        exact = conv.double()(x.double())
+        assert (got.double() - exact).abs().max() < 1e-5
+        assert torch.equal(OneDNNConvTranspose3d(conv)(x.double()), exact)
+        assert torch.equal(fast(x.double(), output_size=[9, 11, 59]), conv(x.double(), output_size=[9, 11, 59]))
+    plain_ops = {e.key for e in plain_run.key_averages()}
+    fast_ops = {e.key for e in fast_run.key_averages()}
+    # the size rule this wrapper exists for (PyTorch takes oneDNN itself for groups > 1)
+    assert ("aten::slow_conv_transpose3d" in plain_ops) == (groups == 1)
+    assert "aten::slow_conv_transpose3d" not in fast_ops and "mkldnn::_convolution_transpose_pointwise" in fast_ops
+    assert not OneDNNConvTranspose3d.applies(nn.Conv3d(2, 2, 3))
+    assert not OneDNNConvTranspose3d.applies(nn.ConvTranspose2d(2, 2, 3))
+
+
 def _cpu_flags() -> set[str]:
     """This CPU's feature flags, read here from ``/proc/cpuinfo`` (empty where there is none)."""
     try:
@@ -634,3 +668,28 @@ def test_auto_dtype_picks_bf16_only_where_it_is_fast(monkeypatch):
     predictor = StereoPredictor(SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=16)).eval(), dtype="auto")
     res = predictor(*rand_pair(20, 30, seed=1))
     assert np.isfinite(res.disparity).all()
+
+
+def test_the_optimized_cpu_path_runs_in_a_retained_heap(gwc, pair, monkeypatch):
+    """The default (optimised, CPU) predictor runs each call inside ``retained_heap``; ``retain_heap=False``
+    and ``optimize=False`` do not; the results are the same, and the setting is released after the call."""
+    import sg_stereo.cpu as cpu
+    import sg_stereo.inference.predictor as predictor_module
+
+    calls = []
+    original = predictor_module.retained_heap
+
+    def recording(enabled=True):
+        calls.append(enabled)
+        return original(enabled)
+
+    monkeypatch.setattr(predictor_module, "retained_heap", recording)
+    default = StereoPredictor(gwc)(*pair)
+    lean = StereoPredictor(gwc, retain_heap=False)(*pair)
+    plain = StereoPredictor(gwc, optimize=False)(*pair)
+    assert calls == [True, False, False]
+    assert cpu._heap_depth == 0
+    np.testing.assert_array_equal(default.disparity, lean.disparity)
+    np.testing.assert_allclose(default.disparity, plain.disparity, atol=1e-3, rtol=0)
+    with pytest.raises(TypeError, match="retain_heap must be True or False"):
+        StereoPredictor(gwc, retain_heap="yes")

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..cpu import retained_heap
 from ..image_processing import Padding, StereoImageProcessor
 from ..modeling_sg import SGStereoModel
 from ..optimization import auto_dtype, optimize_for_inference
@@ -86,6 +87,10 @@ class StereoPredictor:
             measures by how much).
         tile_overlap: the band (px) over which neighbouring tiles are blended; as much context again is
             added beyond it.
+        retain_heap: with ``optimize`` on the CPU, keep freed memory in the process heap while a call runs
+            and return it afterwards (:func:`sg_stereo.cpu.retained_heap`; glibc only): 0.8-0.9x the time of
+            a large pass, for a higher peak (PSMNet at 384x1248: 2.6 GB instead of 1.9 GB;
+            ``docs/performance.md``). ``False`` keeps the lower peak.
 
     ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
     config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
@@ -103,6 +108,7 @@ class StereoPredictor:
         optimize: bool = True,
         max_megapixels: float | None = None,
         tile_overlap: int = DEFAULT_OVERLAP,
+        retain_heap: bool = True,
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -117,6 +123,9 @@ class StereoPredictor:
         self.tile_overlap = tile_overlap
         self.backend = backend
         self.optimize = bool(optimize)
+        if not isinstance(retain_heap, bool):
+            raise TypeError(f"retain_heap must be True or False, got {retain_heap!r}")
+        self.retain_heap = retain_heap
         self._optimized: tuple[tuple, SGStereoModel] | None = None
         auto = dtype == "auto"
         dtype = None if auto else _resolve_dtype(dtype)
@@ -240,13 +249,15 @@ class StereoPredictor:
         if self.backend == "onnxruntime":
             self.model.check_size(*self.padded_size(*left.shape[-2:]), image_size=tuple(left.shape[-2:]))
         tiles = self.tiles(*left.shape[-2:])
-        if len(tiles) == 1:
-            return self._infer_one(left, right)
-        from tqdm.auto import tqdm
+        # the optimised CPU path also keeps freed memory in the heap for the call (sg_stereo.cpu.retained_heap)
+        with retained_heap(self.retain_heap and self.backend == "torch" and self.optimize and self.device.type == "cpu"):
+            if len(tiles) == 1:
+                return self._infer_one(left, right)
+            from tqdm.auto import tqdm
 
-        with tqdm(total=len(tiles), desc="tiles", unit="tile", leave=False, disable=None) as bar:
-            return predict_tiled(left, right, self._infer_one, tiles, self.tile_overlap,
-                                 progress=lambda done, total: bar.update(1))
+            with tqdm(total=len(tiles), desc="tiles", unit="tile", leave=False, disable=None) as bar:
+                return predict_tiled(left, right, self._infer_one, tiles, self.tile_overlap,
+                                     progress=lambda done, total: bar.update(1))
 
     def tiles(self, height: int, width: int) -> list[Tile]:
         """The tiles an ``H x W`` pair is run in (one, the whole image, without ``max_megapixels``)."""
