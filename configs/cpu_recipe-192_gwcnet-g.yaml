@@ -6,8 +6,12 @@
 #  - 320x640 scenes up to 190 px from generator 3 (thin structures, curved, textureless and repeated-pattern
 #    surfaces, JPEG, noise, exposure, vignetting, defocus, sub-pixel vertical shift), held out by range;
 #  - 96x320 crops: a 150 px shift keeps 170 of the 320 columns with their match inside the crop;
-#  - AdamW 5e-4 with a short warm-up and a cosine decay; each session resumes it with --resume latest, or
-#    restarts from the newest shipped weights with init_from and a fresh schedule.
+#  - the shipped model's own scenes mixed in (synthetic_mix_*: the first 500 training pairs of the 96 px
+#    recipe's set, whose held-out pairs stay unseen), and AdamW at 1e-4 with a 100-step warm-up and a cosine
+#    decay: the first run (5e-4, 50 warm-up steps, 1500 generator-3 pairs only, 600 steps) lost the small
+#    disparities the shipped model matched well (docs/learning_curves.md);
+#  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
+#    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
 
 # ---- model
@@ -22,7 +26,7 @@ init_from: pretrained/sg-stereo-synthetic
 
 # ---- data
 dataset: synthetic
-synthetic_pairs: 1500
+synthetic_pairs: 1000
 synthetic_test_pairs: 16
 synthetic_size: [320, 640]
 synthetic_max_disp: 190
@@ -30,16 +34,20 @@ synthetic_seed: 0
 synthetic_generator: "3"
 synthetic_textures: mixed
 synthetic_photometric: true
+synthetic_mix_pairs: 500
+synthetic_mix_size: [256, 512]
+synthetic_mix_max_disp: 96
+synthetic_mix_generator: "2"
 crop_size: [96, 320]
 augment: crop
 batch_size: 2
 
 # ---- optimisation
 optimizer: adamw
-lr: 0.0005
+lr: 0.0001
 weight_decay: 0.01
-lr_schedule: cosine:50
-max_steps: 600
+lr_schedule: cosine:100
+max_steps: 450
 seed: 1
 
 # ---- output

@@ -226,3 +226,37 @@ def test_a_run_reports_the_constant_prediction(tmp_path, small_set):
     saved = json.loads((tmp_path / "run" / "eval_results.json").read_text())
     assert saved["constant_prediction"]["all"]["epe"] == constant["epe"]
     assert "A constant prediction" in (tmp_path / "run" / "README.md").read_text()
+
+
+def test_a_mixed_in_set_joins_the_training_split_only(tmp_path, small_set):
+    """``synthetic_mix_*``: a second generated set (here generator 3 at another size and range) is generated
+    into the cache and its training pairs follow the first set's; the held-out pairs stay the first set's,
+    and a one-step run trains on the mixture."""
+    from sg_stereo.training import ensure_synthetic
+    from sg_stereo.training.data import mixed_in_config, training_set
+    from sg_stereo.training.held_out import held_out_set
+
+    cfg = tiny(tmp_path / "run", small_set, synthetic_mix_pairs=3, synthetic_mix_size=(48, 80), synthetic_mix_max_disp=20,
+               synthetic_mix_generator="3", synthetic_test_pairs=2, synthetic_cache=str(tmp_path / "cache"),
+               synthetic_workers=1, eval_split="test")
+    cfg.validate()
+    mix = mixed_in_config(cfg)
+    assert mix.data_root is None and mix.synthetic_pairs == 3 and mix.synthetic_generator == "3"
+    assert mixed_in_config(tiny(tmp_path, small_set)) is None
+    root = ensure_synthetic(mix)
+    meta = json.loads((root / "synthetic_sceneflow.json").read_text())
+    assert meta["generator_version"] == "3" and meta["height"] == 48 and meta["width"] == 80
+    first = training_set(tiny(tmp_path, small_set), "imagenet")
+    mixed = training_set(cfg, "imagenet")
+    assert len(mixed) == len(first) + 3
+    samples = [mixed.base[i] for i in range(len(mixed))]  # decoded, before the crop
+    assert [s["left"].shape[-1] for s in samples] == [96] * len(first) + [80] * 3
+    assert max(float(s["disparity"].max()) for s in samples[len(first):]) <= 20.5
+    assert len(held_out_set(cfg, "test", 32)) == 2  # the first set's held-out pairs
+    result = train(cfg.__class__(**{**cfg.to_dict(), "max_steps": 1, "eval_split": "none"}))
+    assert result["step"] == 1
+    for bad, match in ((dict(synthetic_mix_pairs=-1), "synthetic_mix_pairs must be >= 0"),
+                       (dict(synthetic_mix_generator="9"), "synthetic_mix_generator must be one of"),
+                       (dict(synthetic_mix_size=(0, 64)), "synthetic_mix_size must be two positive integers")):
+        with pytest.raises(ValueError, match=match):
+            tiny(tmp_path, small_set, **bad).validate()

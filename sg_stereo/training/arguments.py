@@ -185,6 +185,15 @@ class DataArguments:
         "natural or procedural"))
     synthetic_photometric: bool = field(default=True, metadata=_help(
         "synthetic: lighting/colour differences between the views, noise and blur"))
+    synthetic_mix_pairs: int = field(default=0, metadata=_help(
+        "synthetic: training pairs of a second generated set mixed into the training split (0: none), e.g. the "
+        "scenes a model was trained on before, kept while it learns a wider range; it shares seed, textures "
+        "and photometric settings, and the held-out pairs stay those of the first set"))
+    synthetic_mix_size: list[int] = field(default_factory=lambda: [256, 512], metadata=_help(
+        "synthetic: image size H W of the mixed-in set"))
+    synthetic_mix_max_disp: int = field(default=96, metadata=_help("synthetic: largest disparity of the mixed-in set"))
+    synthetic_mix_generator: str = field(default=GENERATOR_VERSION, metadata=_help(
+        "synthetic: scene generator version of the mixed-in set"))
     synthetic_workers: Optional[int] = field(default=None, metadata=_help(
         "synthetic: processes rendering the set (default: one per CPU core); the set does not depend on it"))
     crop_size: list[int] = field(default_factory=lambda: [64, 128], metadata=_help("random training crop H W"))
@@ -196,7 +205,7 @@ class DataArguments:
 
 
     def __post_init__(self) -> None:
-        for name in ("crop_size", "synthetic_size"):
+        for name in ("crop_size", "synthetic_size", "synthetic_mix_size"):
             value = getattr(self, name)
             if isinstance(value, (list, tuple)):
                 setattr(self, name, tuple(int(v) for v in value))
@@ -210,14 +219,22 @@ class DataArguments:
         g = "TrainingConfig"
         for name, allowed in (("dataset", DATASETS), ("augment", AUGMENTATIONS), ("sceneflow_pass", ("finalpass", "cleanpass")),
                               ("synthetic_textures", ("mixed", "natural", "procedural")),
-                              ("synthetic_generator", GENERATOR_VERSIONS)):
+                              ("synthetic_generator", GENERATOR_VERSIONS),
+                              ("synthetic_mix_generator", GENERATOR_VERSIONS)):
             _choice(g, self, name, allowed)
+        if int(self.synthetic_mix_pairs) < 0:
+            _fail(g, "synthetic_mix_pairs", "must be >= 0", self.synthetic_mix_pairs)
+        if self.synthetic_mix_pairs and not self.dataset_spec.generated:
+            _fail(g, "synthetic_mix_pairs", f"mixes in a generated set, which needs a generated dataset, not {self.dataset!r}",
+                  self.synthetic_mix_pairs)
+        if self.synthetic_mix_pairs and int(self.synthetic_mix_max_disp) < 1:
+            _fail(g, "synthetic_mix_max_disp", "must be >= 1", self.synthetic_mix_max_disp)
         for name in ("batch_size", "synthetic_pairs"):
             if int(getattr(self, name)) < 1:
                 _fail(g, name, "must be >= 1", getattr(self, name))
         if self.num_workers < 0:
             _fail(g, "num_workers", "must be >= 0", self.num_workers)
-        for name in ("crop_size", "synthetic_size"):
+        for name in ("crop_size", "synthetic_size", "synthetic_mix_size"):
             v = getattr(self, name)
             if len(v) != 2 or min(v) <= 0:
                 _fail(g, name, "must be two positive integers H W", v)

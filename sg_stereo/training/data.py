@@ -132,6 +132,19 @@ def ensure_synthetic(cfg: TrainingConfig, is_main: bool = True) -> Path:
     return root
 
 
+def mixed_in_config(cfg: TrainingConfig) -> Optional[TrainingConfig]:
+    """The settings of the second generated set ``synthetic_mix_*`` describes (``None`` without one): the
+    first set's settings with the mix's pair count, size, range and generator, and as many held-out pairs
+    (generated and kept apart, so that a set that equals an earlier recipe's keeps that recipe's split). It
+    lives in ``synthetic_cache`` even when the first set is an explicit ``data_root``."""
+    if not (cfg.dataset_spec.generated and cfg.synthetic_mix_pairs):
+        return None
+    return TrainingConfig.from_dict({**cfg.to_dict(), "data_root": None, "synthetic_pairs": cfg.synthetic_mix_pairs,
+                                     "synthetic_size": list(cfg.synthetic_mix_size),
+                                     "synthetic_max_disp": cfg.synthetic_mix_max_disp,
+                                     "synthetic_generator": cfg.synthetic_mix_generator, "synthetic_mix_pairs": 0})
+
+
 def data_root(cfg: TrainingConfig) -> Any:
     """The root the loaders read (the synthetic set's folder for ``synthetic``)."""
     return synthetic_root(cfg) if cfg.dataset_spec.generated else dataset_root(cfg.dataset, cfg.data_root)
@@ -168,6 +181,13 @@ def training_set(cfg: TrainingConfig, normalization: str) -> StereoTrainingSet:
 
     base = build_dataset(cfg.dataset, data_root(cfg), cfg.train_split or "train", max_disp=cfg.resolved_max_disp,
                          **loader_options(cfg, cfg.list_file))
+    mix = mixed_in_config(cfg)
+    if mix is not None:  # the second generated set's training pairs after the first's (the sampler shuffles)
+        import datasets
+
+        extra = build_dataset(mix.dataset, data_root(mix), "train", max_disp=cfg.resolved_max_disp,
+                              **loader_options(mix, None))
+        base = datasets.concatenate_datasets([base, extra])
     transform = training_transform(cfg, normalization)
     if transform.sparse is None:  # folder: sparse if the loader found PNG disparities or validity masks
         transform = transform.with_sparse(get_decoder(base).sparse)

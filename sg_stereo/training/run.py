@@ -17,7 +17,7 @@ from ..modeling_sg import count_parameters
 from .arguments import MAIN_JOB_STEPS, TrainingConfig
 from .checkpoints import (CorruptCheckpointError, TrainerState, next_checkpoint_number, resumable_checkpoint,
                           save_checkpoint, save_model_directory, verify_checkpoint)
-from .data import ensure_synthetic, training_loader, training_set
+from .data import ensure_synthetic, mixed_in_config, training_loader, training_set
 from .held_out import evaluate_held_out, held_out_set, held_out_split
 from .models import build_model, build_optimizer
 from .run_logging import LossWindow, RunLogger, setup_logging
@@ -223,6 +223,8 @@ def start_run(cfg: TrainingConfig) -> Run:
     if cfg.dataset_spec.generated:
         if accelerator.is_main_process:
             ensure_synthetic(cfg, is_main=True)
+            if mixed_in_config(cfg) is not None:
+                ensure_synthetic(mixed_in_config(cfg), is_main=True)
         accelerator.wait_for_everyone()
     model_config = cfg.sg_config()
     train_set = training_set(cfg, model_config.normalization)
