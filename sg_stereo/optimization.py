@@ -106,6 +106,18 @@ def depth_windows_as_2d(module: nn.Module) -> int:
     return replaced
 
 
+def _onednn_applies(conv: nn.Module, x: torch.Tensor) -> bool:
+    """Whether the oneDNN wrappers below compute this call themselves: float32 on the CPU."""
+    return x.device.type == "cpu" and x.dtype == torch.float32 and conv.weight.dtype == torch.float32
+
+
+def _onednn_layout(conv: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``x`` in the layout of ``conv``'s weight (channels-last 3D where the weight is)."""
+    if conv.weight.is_contiguous(memory_format=torch.channels_last_3d):
+        return x.contiguous(memory_format=torch.channels_last_3d)
+    return x
+
+
 class OneDNNConv3d(nn.Module):
     """A ``Conv3d`` that runs on oneDNN (``aten::mkldnn_convolution``) for float32 CPU inputs of any size,
     and as the original convolution otherwise (bfloat16, whose oneDNN path needs AVX-512 or AVX-NE-CONVERT
@@ -128,10 +140,9 @@ class OneDNNConv3d(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         conv = self.conv
-        if x.device.type != "cpu" or x.dtype != torch.float32 or conv.weight.dtype != torch.float32:
+        if not _onednn_applies(conv, x):
             return conv(x)
-        if conv.weight.is_contiguous(memory_format=torch.channels_last_3d):
-            x = x.contiguous(memory_format=torch.channels_last_3d)
+        x = _onednn_layout(conv, x)
         return torch.ops.aten.mkldnn_convolution(x, conv.weight, conv.bias, list(conv.padding), list(conv.stride),
                                                  list(conv.dilation), conv.groups)
 
@@ -165,11 +176,9 @@ class OneDNNConvTranspose3d(nn.Module):
 
     def forward(self, x: torch.Tensor, output_size: list[int] | None = None) -> torch.Tensor:
         conv = self.conv
-        if (output_size is not None or x.device.type != "cpu" or x.dtype != torch.float32
-                or conv.weight.dtype != torch.float32):
+        if output_size is not None or not _onednn_applies(conv, x):
             return conv(x, output_size)
-        if conv.weight.is_contiguous(memory_format=torch.channels_last_3d):
-            x = x.contiguous(memory_format=torch.channels_last_3d)
+        x = _onednn_layout(conv, x)
         return torch.ops.mkldnn._convolution_transpose_pointwise(
             x, conv.weight, conv.bias, list(conv.padding), list(conv.output_padding), list(conv.stride),
             list(conv.dilation), conv.groups, "none", [], "")

@@ -223,8 +223,9 @@ def start_run(cfg: TrainingConfig) -> Run:
     if cfg.dataset_spec.generated:
         if accelerator.is_main_process:
             ensure_synthetic(cfg, is_main=True)
-            if mixed_in_config(cfg) is not None:
-                ensure_synthetic(mixed_in_config(cfg), is_main=True)
+            mix = mixed_in_config(cfg)
+            if mix is not None:
+                ensure_synthetic(mix, is_main=True)
         accelerator.wait_for_everyone()
     model_config = cfg.sg_config()
     train_set = training_set(cfg, model_config.normalization)
