@@ -6,10 +6,13 @@
 #  - 320x640 scenes up to 190 px from generator 3 (thin structures, curved, textureless and repeated-pattern
 #    surfaces, JPEG, noise, exposure, vignetting, defocus, sub-pixel vertical shift), held out by range;
 #  - 96x320 crops: a 150 px shift keeps 170 of the 320 columns with their match inside the crop;
-#  - the shipped model's own scenes mixed in (synthetic_mix_*: the first 500 training pairs of the 96 px
-#    recipe's set, whose held-out pairs stay unseen), and AdamW at 1e-4 with a 100-step warm-up and a cosine
-#    decay: the first run (5e-4, 50 warm-up steps, 1500 generator-3 pairs only, 600 steps) lost the small
-#    disparities the shipped model matched well (docs/learning_curves.md);
+#  - the shipped model's own scenes mixed in (synthetic_mix_*: the first 1000 training pairs of the 96 px
+#    recipe's set, whose held-out pairs stay unseen; half the training split), and AdamW at 1e-4 with a
+#    50-step warm-up and a cosine decay over 800 steps. Why: the shipped weights put into a 192 px range
+#    score 8.95 px on the 96 px recipe's held-out set (3.81 -> 10.07 px below 10 px) before any step, and
+#    the fine-tune is what wins the small disparities back; the first run (5e-4, 1500 generator-3 pairs only,
+#    600 steps) got that set to 7.30 px, the second (1e-4, 500 mixed-in pairs, 450 steps) to 6.12 px
+#    (docs/learning_curves.md);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
@@ -34,7 +37,7 @@ synthetic_seed: 0
 synthetic_generator: "3"
 synthetic_textures: mixed
 synthetic_photometric: true
-synthetic_mix_pairs: 500
+synthetic_mix_pairs: 1000
 synthetic_mix_size: [256, 512]
 synthetic_mix_max_disp: 96
 synthetic_mix_generator: "2"
@@ -46,8 +49,8 @@ batch_size: 2
 optimizer: adamw
 lr: 0.0001
 weight_decay: 0.01
-lr_schedule: cosine:100
-max_steps: 450
+lr_schedule: cosine:50
+max_steps: 800
 seed: 1
 
 # ---- output
@@ -55,5 +58,5 @@ output_dir: outputs/sg-stereo-synthetic-192
 model_name: sg-stereo-synthetic-192
 checkpoint_every: 50
 checkpoints_total_limit: 2
-eval_every: 150
+eval_every: 200
 logging_every: 10
