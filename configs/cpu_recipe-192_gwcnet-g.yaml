@@ -11,8 +11,9 @@
 #    50-step warm-up and a cosine decay over 800 steps. Why: the shipped weights put into a 192 px range
 #    score 8.95 px on the 96 px recipe's held-out set (3.81 -> 10.07 px below 10 px) before any step, and
 #    the fine-tune is what wins the small disparities back; the first run (5e-4, 1500 generator-3 pairs only,
-#    600 steps) got that set to 7.30 px, the second (1e-4, 500 mixed-in pairs, 450 steps) to 6.12 px
-#    (docs/learning_curves.md);
+#    600 steps) got that set to 7.30 px, the second (1e-4, 500 mixed-in pairs, 450 steps) to 6.12 px, the
+#    third (these settings, stopped at step 750) to 6.14 px, better below 10 px and worse above
+#    (docs/learning_curves.md: the soft-argmax's far tail, not the step count, is what holds the low band back);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
