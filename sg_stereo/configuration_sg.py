@@ -48,7 +48,10 @@ def _integer(field: str, value: Any) -> int:
 
 
 #: The loss fields: what a training step may set for itself (:class:`sg_stereo.sampling_gaussian.LossSettings`).
-LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target")
+LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target", "disparity_weight")
+
+#: The numeric loss fields that may be 0 (the others must be > 0).
+_NON_NEGATIVE_LOSS_FIELDS = ("sg_lambda", "disparity_weight")
 
 
 def check_loss_fields(**fields: Any) -> dict[str, Any]:
@@ -66,9 +69,9 @@ def check_loss_fields(**fields: Any) -> dict[str, Any]:
             out[name] = _choice("sg_target", value, SG_TARGET_MODES)
         else:
             number = _number(name, value)
-            if name == "sg_lambda" and number < 0:
-                raise ValueError(f"SGConfig.sg_lambda must be >= 0, got {value!r}")
-            if name != "sg_lambda" and not number > 0:
+            if name in _NON_NEGATIVE_LOSS_FIELDS and number < 0:
+                raise ValueError(f"SGConfig.{name} must be >= 0, got {value!r}")
+            if name not in _NON_NEGATIVE_LOSS_FIELDS and not number > 0:
                 raise ValueError(f"SGConfig.{name} must be > 0, got {value!r}")
             out[name] = number
     return out
@@ -110,6 +113,12 @@ class SGConfig(PretrainedConfig):
             `"laplacian_ce"` (cross-entropy to a discrete Laplacian of scale `laplace_b`).
         laplace_b (`float`, defaults to 0.8):
             Scale of the Laplacian target of `loss="laplacian_ce"`, in bins. `> 0`.
+        disparity_weight (`float`, defaults to 0.0):
+            Weight of a smooth-L1 term on each head's disparity (the soft-argmax expectation), added to the
+            distribution losses (`"sg"`, `"l1"`, `"ce"`, `"laplacian_ce"`): `loss = dist_loss + disparity_weight *
+            smooth_l1(d, gt)`. It penalises what the distribution losses barely see: probability mass far from
+            the ground truth, which pulls the expectation away from it. `>= 0`; `0` is the paper's loss; with
+            `loss="smooth_l1"` it adds nothing (that loss is already the disparity term).
         head_weights (`list[float]`, *optional*):
             Loss weight of every training head in the official order. Defaults to the backbone model's
             ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
@@ -147,6 +156,7 @@ class SGConfig(PretrainedConfig):
         igev_gamma: float = 0.9,
         igev_freeze_bn: bool = True,
         sg_target: str = "sampled",
+        disparity_weight: float = 0.0,
         **kwargs: Any,
     ) -> None:
         self.backbone = backbone
@@ -165,6 +175,7 @@ class SGConfig(PretrainedConfig):
         self.igev_gamma = igev_gamma
         self.igev_freeze_bn = igev_freeze_bn
         self.sg_target = sg_target
+        self.disparity_weight = disparity_weight
         self.validate()
         super().__init__(**kwargs)
 
@@ -200,7 +211,8 @@ class SGConfig(PretrainedConfig):
             )
         self.interpolation = _choice("interpolation", self.interpolation, INTERPOLATION_MODES)
         checked = check_loss_fields(loss=self.loss, sigma=self.sigma, sg_lambda=self.sg_lambda,
-                                    laplace_b=self.laplace_b, sg_target=getattr(self, "sg_target", "sampled"))
+                                    laplace_b=self.laplace_b, sg_target=getattr(self, "sg_target", "sampled"),
+                                    disparity_weight=getattr(self, "disparity_weight", 0.0))
         for name, value in checked.items():
             setattr(self, name, value)
         weights = facts.official_head_weights if self.head_weights is None else self.head_weights

@@ -275,17 +275,29 @@ def head_loss(config: "SGConfig", head: "Regression", gt: torch.Tensor, mask: to
 
     Args:
         config: picks ``loss``, ``sigma``, ``sg_lambda``, ``laplace_b``, ``sg_target`` (the Sampling-Gaussian
-            target of ``"sg"``, ``"l1"`` and ``"ce"``: ``"sampled"`` or ``"unbiased"``) and the bin convention.
+            target of ``"sg"``, ``"l1"`` and ``"ce"``: ``"sampled"`` or ``"unbiased"``), ``disparity_weight``
+            and the bin convention.
         head: the head's :class:`~sg_stereo.ops.Regression` (distribution over bins at full resolution).
         gt: ground-truth disparity in pixels ``[B, H, W]``.
         mask: bool ``[B, H, W]`` from :func:`valid_mask`.
         disparity: the head's disparity when it is not the expectation of ``head`` (IGEV's
-            context-upsampled initial disparity); defaults to ``head.disparity``.
+            context-upsampled initial disparity); defaults to ``head.disparity``. ``"smooth_l1"`` supervises
+            it alone; the distribution losses add ``disparity_weight * smooth_l1`` on it when that is > 0.
     """
+    d = head.disparity if disparity is None else disparity
+    if config.loss == "smooth_l1":
+        return smooth_l1_loss(d, gt, mask)
+    loss = _distribution_loss(config, head, gt, mask)
+    weight = getattr(config, "disparity_weight", 0.0)
+    if weight:
+        loss = loss + weight * smooth_l1_loss(d, gt, mask)
+    return loss
+
+
+def _distribution_loss(config: "SGConfig", head: "Regression", gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The distribution part of :func:`head_loss`: ``"sg"``, ``"l1"``, ``"ce"`` or ``"laplacian_ce"``."""
     from .ops import disparity_to_bin
 
-    if config.loss == "smooth_l1":
-        return smooth_l1_loss(head.disparity if disparity is None else disparity, gt, mask)
     num_bins = head.probability.shape[1]
     mu = disparity_to_bin(gt, config.d_ext, config.interpolation)
     target = getattr(config, "sg_target", "sampled")

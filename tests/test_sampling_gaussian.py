@@ -145,3 +145,65 @@ def test_laplacian_target_and_cross_entropy():
     h = cross_entropy_loss(torch.log(q), q)
     other = cross_entropy_loss(torch.log(sampling_gaussian(mu, 30, 1.0)), q)
     assert h < other
+
+
+def _expectation_head(p):
+    values = bin_disparities(p.shape[1], 16, "bilinear")
+    return Regression(p, torch.log(p.clamp_min(1e-30)), (p * values.view(1, -1, 1, 1)).sum(1), values)
+
+
+@pytest.mark.parametrize("loss", ["sg", "l1", "ce", "laplacian_ce"])
+def test_disparity_weight_adds_smooth_l1_on_the_expectation(loss):
+    gt = torch.tensor([[[6.0, 37.0, 101.5]]])
+    torch.manual_seed(0)
+    head = _expectation_head(torch.softmax(torch.randn(1, 56, 1, 3) * 3, 1))
+    plain_cfg, weighted_cfg = SGConfig(loss=loss), SGConfig(loss=loss, disparity_weight=0.25)
+    mask = valid_mask(plain_cfg, gt)
+    plain, weighted = head_loss(plain_cfg, head, gt, mask), head_loss(weighted_cfg, head, gt, mask)
+    term = smooth_l1_loss(head.disparity, gt, mask)
+    assert term > 1.0  # a random distribution's expectation is far from gt: the term is not vacuous
+    assert torch.allclose(weighted - plain, 0.25 * term, atol=1e-5)
+    assert torch.equal(head_loss(SGConfig(loss=loss, disparity_weight=0.0), head, gt, mask), plain)
+    # an explicit disparity (IGEV's own initial one) is what the term supervises
+    own = gt + 3.0
+    with_own = head_loss(weighted_cfg, head, gt, mask, disparity=own)
+    assert torch.allclose(with_own - plain, 0.25 * smooth_l1_loss(own, gt, mask), atol=1e-5)
+
+
+def test_disparity_weight_penalises_the_far_tail_that_sg_barely_sees():
+    """A pixel at gt = 6 px with 5 % of its mass on a bin at 150 px: the soft-argmax is pulled by ~7 px.
+    SG's own loss rises by only ~0.05 there; the disparity term makes the pull the dominant signal and
+    pushes the far bin's logit down harder."""
+    gt = torch.tensor([[[6.0]]])
+    cfg0, cfg1 = SGConfig(max_disp=192), SGConfig(max_disp=192, disparity_weight=0.1)
+    bins = cfg0.num_bins
+    mask = valid_mask(cfg0, gt)
+    q = sampling_gaussian(disparity_to_bin(gt, 16, "bilinear"), bins, 0.5)
+    far = (150 + 16) // 4
+    tail = 0.95 * q
+    tail[:, far] += 0.05
+    logits = torch.log(tail).requires_grad_(True)
+    head = _expectation_head(torch.softmax(logits, 1))
+    pull = (head.disparity - gt).abs().item()
+    assert 6.5 < pull < 8.0
+    rise = (head_loss(cfg0, head, gt, mask) - head_loss(cfg0, _expectation_head(q), gt, mask)).item()
+    assert 0 < rise < 0.1
+    g0, = torch.autograd.grad(head_loss(cfg0, head, gt, mask), logits, retain_graph=True)
+    g1, = torch.autograd.grad(head_loss(cfg1, head, gt, mask), logits)
+    assert g1[0, far].item() > 5 * g0[0, far].item() > 0  # gradient descent lowers the far logit, much faster
+
+
+def test_disparity_weight_is_checked_kept_and_overridable(tmp_path):
+    with pytest.raises(ValueError, match="SGConfig.disparity_weight must be >= 0"):
+        SGConfig(disparity_weight=-0.1)
+    with pytest.raises(ValueError, match="SGConfig.disparity_weight must be a number"):
+        SGConfig(disparity_weight="0.1")
+    cfg = SGConfig(disparity_weight=0.3)
+    cfg.save_pretrained(tmp_path)
+    assert SGConfig.from_pretrained(tmp_path).disparity_weight == 0.3
+    assert SGConfig().disparity_weight == 0.0  # the paper's loss by default; older configs read as 0
+    from sg_stereo.sampling_gaussian import LossSettings
+
+    assert LossSettings(cfg, disparity_weight=0.0).disparity_weight == 0.0
+    with pytest.raises(ValueError, match="disparity_weight must be >= 0"):
+        LossSettings(cfg, disparity_weight=-1)
