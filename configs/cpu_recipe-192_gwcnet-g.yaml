@@ -14,6 +14,10 @@
 #    600 steps) got that set to 7.30 px, the second (1e-4, 500 mixed-in pairs, 450 steps) to 6.12 px, the
 #    third (these settings, stopped at step 750) to 6.14 px, better below 10 px and worse above
 #    (docs/learning_curves.md: the soft-argmax's far tail, not the step count, is what holds the low band back);
+#  - disparity_weight 0.004: a smooth-L1 term on each head's soft-argmax disparity beside SG, which charges the
+#    far tail's pull on the mean directly. 0.004 gives the two terms equal gradient norms at the start (the
+#    shipped weights at range 192, 8 batches of these crops: |grad smooth-L1| / |grad SG| median 272, 58-421);
+#    the fourth run is the third with this one change (same start, data, schedule and seed);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
@@ -26,6 +30,7 @@ d_ext: 16
 interpolation: bilinear
 sigma: 0.5
 sg_lambda: 0.5
+disparity_weight: 0.004
 init_from: pretrained/sg-stereo-synthetic
 
 # ---- data
@@ -57,7 +62,7 @@ seed: 1
 # ---- output
 output_dir: outputs/sg-stereo-synthetic-192
 model_name: sg-stereo-synthetic-192
-checkpoint_every: 50
-checkpoints_total_limit: 2
+checkpoint_every: 100
+checkpoints_total_limit: 8
 eval_every: 200
 logging_every: 10
