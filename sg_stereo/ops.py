@@ -264,12 +264,27 @@ def expectation(probability: torch.Tensor, bin_values: torch.Tensor) -> torch.Te
     return torch.sum(probability * bin_values.view(1, -1, 1, 1).to(probability), dim=1)
 
 
+def moments(probability: torch.Tensor, bin_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and standard deviation (pixels) over dim 1 of ``[B, bins, H, W]`` -> ``[B, H, W]`` each.
+
+    The mean is :func:`expectation`'s sum. Without autograd the two share one ``[B, bins, H, W]`` buffer
+    (the deviations are written over the weighted values in place), so a band of the inference path holds
+    one distribution-sized temporary; with autograd the same operations run out of place.
+    """
+    v = bin_values.view(1, -1, 1, 1).to(probability)
+    buffer = probability * v
+    mean = buffer.sum(dim=1, keepdim=True)
+    if torch.is_grad_enabled() and (probability.requires_grad or mean.requires_grad):
+        variance = torch.sum(probability * (v - mean) ** 2, dim=1)
+    else:
+        torch.sub(v, mean, out=buffer)
+        variance = buffer.square_().mul_(probability).sum(dim=1)
+    return mean.squeeze(1), variance.clamp_min(0).sqrt()
+
+
 def uncertainty(probability: torch.Tensor, bin_values: torch.Tensor) -> torch.Tensor:
     """Standard deviation (in pixels) of the distribution ``[B, bins, H, W]`` -> ``[B, H, W]``."""
-    v = bin_values.view(1, -1, 1, 1).to(probability)
-    mean = torch.sum(probability * v, dim=1, keepdim=True)
-    var = torch.sum(probability * (v - mean) ** 2, dim=1)
-    return var.clamp_min(0).sqrt()
+    return moments(probability, bin_values)[1]
 
 
 def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: str, d_ext: int,
@@ -283,7 +298,7 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
     are dropped). ``trilinear`` runs as a bilinear upsampling of the ``N`` bins followed by one
     ``[4N, N]`` matrix product over the bins (the same weights, 2x faster than ``upsample_trilinear3d`` on
     a GwcNet-g band at 384x1248; float rounding aside, the same values: ``tests/test_ops.py``); the mean
-    and the variance share one buffer. Inference only (no log-probability, no distribution returned).
+    and the variance are :func:`moments`'s, in one buffer. Inference only (no log-probability, no distribution returned).
 
     Args:
         logits: ``[B, N, h, w]`` quarter-resolution logits with ``size == (4 h, 4 w)``.
@@ -294,7 +309,7 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
         raise ValueError(f"regress_moments needs size == 4 x the logits' size {(h, w)}, got {tuple(size)}")
     k = max(1, rows_per_chunk // 4)
     n = logits.shape[1]
-    values = bin_disparities(n, d_ext, interpolation, device=logits.device, dtype=logits.dtype).view(1, -1, 1, 1)
+    values = bin_disparities(n, d_ext, interpolation, device=logits.device, dtype=logits.dtype)
     depth = _linear_upsampling_matrix(n, 4 * n, logits.dtype, logits.device) if interpolation == "trilinear" else None
     disparities, stds = [], []
     for top in range(0, h, k):
@@ -306,14 +321,9 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
             planar = F.interpolate(logits[:, :, lo:hi], size=rows, mode="bilinear", align_corners=False)
             band = (depth @ planar.flatten(2)).unflatten(2, rows)
         keep = band[:, :, 4 * (top - lo): 4 * (top - lo) + 4 * (min(top + k, h) - top)]
-        prob = F.softmax(keep, dim=1)
-        # the mean and variance of expectation() and uncertainty(), the same operations in one buffer
-        buffer = prob * values
-        mean = buffer.sum(dim=1, keepdim=True)
-        torch.sub(values, mean, out=buffer)
-        variance = buffer.square_().mul_(prob).sum(dim=1)
-        disparities.append(mean.squeeze(1))
-        stds.append(variance.clamp_min(0).sqrt())
+        mean, std = moments(F.softmax(keep, dim=1), values)
+        disparities.append(mean)
+        stds.append(std)
     return torch.cat(disparities, dim=1), torch.cat(stds, dim=1)
 
 

@@ -12,6 +12,7 @@ from sg_stereo.ops import (
     disparity_to_bin,
     gwc_volume,
     interlaced_volume,
+    moments,
     regress,
     regress_moments,
     shifted_right,
@@ -174,6 +175,30 @@ def test_banded_regression_equals_the_whole_image(interpolation, d_ext, bins, ro
             torch.testing.assert_close(banded_std, std, rtol=0, atol=1e-4)
     with pytest.raises(ValueError, match="4 x the logits"):
         regress_moments(logits, (40, 36), interpolation, d_ext)
+
+
+def test_moments_are_the_mean_and_std_of_the_distribution():
+    """``moments`` against a per-pixel loop in float64, the in-place path (no autograd) equal to the
+    out-of-place one (autograd), and gradients through the mean and the std."""
+    torch.manual_seed(3)
+    p = torch.softmax(2 * torch.randn(2, 14, 3, 5, dtype=torch.float64), 1)
+    values = bin_disparities(14, 16, "bilinear", dtype=torch.float64)
+    with torch.no_grad():
+        mean, std = moments(p, values)
+    for b in range(2):
+        for y in range(3):
+            for x in range(5):
+                q = p[b, :, y, x]
+                m = float((q * values).sum())
+                assert abs(mean[b, y, x].item() - m) < 1e-12
+                assert abs(std[b, y, x].item() - float((q * (values - m) ** 2).sum()) ** 0.5) < 1e-12
+    assert torch.equal(mean, ops.expectation(p, values)) and torch.equal(std, uncertainty(p, values))
+    leaf = p.clone().requires_grad_(True)
+    g_mean, g_std = moments(leaf, values)
+    torch.testing.assert_close(g_mean.detach(), mean, rtol=0, atol=1e-12)
+    torch.testing.assert_close(g_std.detach(), std, rtol=0, atol=1e-12)
+    (g_mean.sum() + g_std.sum()).backward()
+    assert leaf.grad is not None and torch.isfinite(leaf.grad).all() and leaf.grad.abs().sum() > 0
 
 
 @pytest.mark.parametrize("n_in", [3, 12, 48, 56])
