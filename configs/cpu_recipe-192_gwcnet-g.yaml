@@ -17,7 +17,9 @@
 #  - disparity_weight 0.004: a smooth-L1 term on each head's soft-argmax disparity beside SG, which charges the
 #    far tail's pull on the mean directly. 0.004 gives the two terms equal gradient norms at the start (the
 #    shipped weights at range 192, 8 batches of these crops: |grad smooth-L1| / |grad SG| median 272, 58-421);
-#    the fourth run is the third with this one change (same start, data, schedule and seed);
+#    the fourth run is the third with this one change (same start, data, schedule and seed), and it is the
+#    shipped model (96 px set 5.42 px / 24.86 % bad-2, 192 px set 19.67 px / 50.36 %; the third run: 6.14 / 33.68,
+#    21.64 / 64.02). Since then init_from points at a 192 px model: a rerun adds training to the shipped weights;
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml

@@ -45,6 +45,8 @@ def test_the_repository_ships_the_default_model():
     for fragment in ("scripts/train.py", "EPE", "Motorcycle", "SGBM", "wall"):
         assert fragment in card, f"the model card does not mention {fragment!r}"
     assert pretrained.default_model_path() == str(SHIPPED)
+    config = sg_stereo.SGConfig.from_pretrained(SHIPPED)
+    assert config.max_disp >= 192, f"the shipped model's range is {config.max_disp} px; real pairs need >= 192"
 
 
 def test_predict_without_a_model_uses_the_shipped_one(held_out_pair):
