@@ -264,21 +264,21 @@ def expectation(probability: torch.Tensor, bin_values: torch.Tensor) -> torch.Te
     return torch.sum(probability * bin_values.view(1, -1, 1, 1).to(probability), dim=1)
 
 
-def moments(probability: torch.Tensor, bin_values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def moments(probability: torch.Tensor, bin_values: torch.Tensor, in_place: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean and standard deviation (pixels) over dim 1 of ``[B, bins, H, W]`` -> ``[B, H, W]`` each.
 
-    The mean is :func:`expectation`'s sum. Without autograd the two share one ``[B, bins, H, W]`` buffer
-    (the deviations are written over the weighted values in place), so a band of the inference path holds
-    one distribution-sized temporary; with autograd the same operations run out of place.
+    The mean is :func:`expectation`'s sum. ``in_place=True`` (the banded inference path, no autograd) writes the
+    deviations over the weighted values, so one ``[B, bins, H, W]`` temporary serves both sums; the default runs
+    out of place, which autograd and the ONNX exporter need.
     """
     v = bin_values.view(1, -1, 1, 1).to(probability)
     buffer = probability * v
     mean = buffer.sum(dim=1, keepdim=True)
-    if torch.is_grad_enabled() and (probability.requires_grad or mean.requires_grad):
-        variance = torch.sum(probability * (v - mean) ** 2, dim=1)
-    else:
+    if in_place:
         torch.sub(v, mean, out=buffer)
         variance = buffer.square_().mul_(probability).sum(dim=1)
+    else:
+        variance = torch.sum(probability * (v - mean) ** 2, dim=1)
     return mean.squeeze(1), variance.clamp_min(0).sqrt()
 
 
@@ -321,7 +321,7 @@ def regress_moments(logits: torch.Tensor, size: tuple[int, int], interpolation: 
             planar = F.interpolate(logits[:, :, lo:hi], size=rows, mode="bilinear", align_corners=False)
             band = (depth @ planar.flatten(2)).unflatten(2, rows)
         keep = band[:, :, 4 * (top - lo): 4 * (top - lo) + 4 * (min(top + k, h) - top)]
-        mean, std = moments(F.softmax(keep, dim=1), values)
+        mean, std = moments(F.softmax(keep, dim=1), values, in_place=True)
         disparities.append(mean)
         stds.append(std)
     return torch.cat(disparities, dim=1), torch.cat(stds, dim=1)

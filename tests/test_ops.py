@@ -178,13 +178,13 @@ def test_banded_regression_equals_the_whole_image(interpolation, d_ext, bins, ro
 
 
 def test_moments_are_the_mean_and_std_of_the_distribution():
-    """``moments`` against a per-pixel loop in float64, the in-place path (no autograd) equal to the
-    out-of-place one (autograd), and gradients through the mean and the std."""
+    """``moments`` against a per-pixel loop in float64, the in-place path (the banded inference) equal to the
+    out-of-place one (autograd, ONNX export), and gradients through the mean and the std."""
     torch.manual_seed(3)
     p = torch.softmax(2 * torch.randn(2, 14, 3, 5, dtype=torch.float64), 1)
     values = bin_disparities(14, 16, "bilinear", dtype=torch.float64)
     with torch.no_grad():
-        mean, std = moments(p, values)
+        mean, std = moments(p, values, in_place=True)
     for b in range(2):
         for y in range(3):
             for x in range(5):
@@ -192,7 +192,8 @@ def test_moments_are_the_mean_and_std_of_the_distribution():
                 m = float((q * values).sum())
                 assert abs(mean[b, y, x].item() - m) < 1e-12
                 assert abs(std[b, y, x].item() - float((q * (values - m) ** 2).sum()) ** 0.5) < 1e-12
-    assert torch.equal(mean, ops.expectation(p, values)) and torch.equal(std, uncertainty(p, values))
+    torch.testing.assert_close(mean, ops.expectation(p, values), rtol=0, atol=1e-12)
+    torch.testing.assert_close(std, uncertainty(p, values), rtol=0, atol=1e-12)
     leaf = p.clone().requires_grad_(True)
     g_mean, g_std = moments(leaf, values)
     torch.testing.assert_close(g_mean.detach(), mean, rtol=0, atol=1e-12)
