@@ -158,7 +158,10 @@ def test_the_shipped_model_is_the_default_start(unlabeled):
     cfg = TrainingConfig(dataset="folder", data_root=str(unlabeled / "data"))
     assert resolve_self_supervision(cfg)
     assert Path(cfg.init_from) == Path(default_model_path())
-    assert cfg.backbone == "gwcnet-g" and cfg.max_disp == 96
+    from sg_stereo import SGConfig
+
+    shipped = SGConfig.from_pretrained(default_model_path())
+    assert (cfg.backbone, cfg.max_disp, cfg.d_ext) == (shipped.backbone, shipped.max_disp, shipped.d_ext)
     labelled = TrainingConfig(dataset="synthetic")
     assert not resolve_self_supervision(labelled) and labelled.init_from is None
 
