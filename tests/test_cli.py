@@ -57,6 +57,7 @@ BAD_ARGUMENTS = {
     "predict": (["--no-such-flag"], "the following arguments are required: left, right"),
     "evaluate": (["--model", "m", "--dataset", "nope", "--data-root", "x"], "--dataset"),
     "export": (["--no-such-flag"], "the following arguments are required: model, output"),
+    "export-checkpoint": (["no-such-run", "out", "--step", "600"], "no-such-run: no such folder"),
     "convert": (["missing.ckpt", "out", "--backbone", "msnet2d"], "missing.ckpt"),
     "make-synthetic": (["out", "--num", "0"], "--num"),
     "env": (["--no-such-flag"], "unrecognized arguments"),
@@ -69,7 +70,8 @@ SUBPROCESS_CASES = ("train", "predict", "env")
 
 
 def test_every_command_has_a_bad_argument_case():
-    assert set(BAD_ARGUMENTS) == set(COMMANDS) == {"train", "predict", "evaluate", "export", "convert", "make-synthetic", "env"}
+    assert set(BAD_ARGUMENTS) == set(COMMANDS) == {"train", "predict", "evaluate", "export", "export-checkpoint", "convert",
+                                                         "make-synthetic", "env"}
 
 
 def test_every_command_is_one_module_of_the_command_layer():
@@ -120,7 +122,7 @@ def test_command_help_and_bad_argument(command, tmp_path, capsys):
 
 
 SCRIPTS = {"train": "train.py", "evaluate": "evaluate.py", "convert": "convert_official.py",
-           "make-synthetic": "make_synthetic.py"}
+           "make-synthetic": "make_synthetic.py", "export-checkpoint": "export_checkpoint.py"}
 
 
 @pytest.mark.parametrize("command", list(SCRIPTS))

@@ -603,3 +603,54 @@ def test_detect_anomaly_flag_and_transformers_schedules():
     # "cosine" without warm-up is transformers' own cosine: the same curve as the formula
     f = lr_lambda_factory("cosine", 1e-3, 100, 10)
     assert [f(s) for s in (0, 25, 50, 100)] == pytest.approx([1.0, 0.5 * (1 + math.cos(math.pi / 4)), 0.5, 0.0])
+
+
+# ============================================================================================
+# A checkpoint exported as a model directory
+# ============================================================================================
+def test_export_checkpoint_equals_the_run_at_its_step(uninterrupted, tmp_path, capsys):
+    """The checkpoint of the last step (6) exported is the run's own model directory: same weights, same
+    held-out metrics; the mid-run one (step 3) differs and carries its own step, seconds and log."""
+    from sg_stereo.commands.export_checkpoint import main as export_main
+    from sg_stereo.training.checkpoints import checkpoint_for_step, export_checkpoint
+
+    cfg, result, out = uninterrupted
+    assert checkpoint_for_step(out, 6).name == "checkpoint_1"
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint of step 4 \(steps there: 3, 6\)"):
+        checkpoint_for_step(out, 4)
+
+    final = export_checkpoint(out / "checkpoints" / "checkpoint_1", tmp_path / "step6")
+    run_weights, exported = load_file(str(out / "model.safetensors")), load_file(str(tmp_path / "step6" / "model.safetensors"))
+    assert set(run_weights) == set(exported)
+    assert all(torch.equal(run_weights[k], exported[k]) for k in run_weights)
+    assert_metrics_close(final["metrics"], result["metrics"])
+    assert final["step"] == 6 and final["exported_from"] == "checkpoints/checkpoint_1"
+    assert final["train_seconds"] == pytest.approx(result["train_seconds"], rel=0.05)
+    assert json.loads((tmp_path / "step6" / "config.json").read_text()) == json.loads((out / "config.json").read_text())
+
+    assert run_main(export_main, [str(out), str(tmp_path / "step3"), "--step", "3", "--no-progress"]) == 0
+    printed = capsys.readouterr().out
+    assert "step 3" in printed and "held-out" in printed
+    mid = json.loads((tmp_path / "step3" / "eval_results.json").read_text())
+    mid_weights = load_file(str(tmp_path / "step3" / "model.safetensors"))
+    assert mid["step"] == 3 and 0 < mid["train_seconds"] < final["train_seconds"]
+    assert any(not torch.equal(mid_weights[k], run_weights[k]) for k in run_weights)
+    assert mid["metrics"]["epe"] != pytest.approx(final["metrics"]["epe"], abs=1e-6)
+    steps = [r["step"] for r in log_records(tmp_path / "step3")]
+    assert steps and max(steps) == 3 and not any(r.get("event") == "end" for r in log_records(tmp_path / "step3"))
+    assert json.loads((tmp_path / "step3" / "training_config.json").read_text())["lr_schedule"] == "multistep:4:5e-4"
+
+    # errors: a non-empty output, a checkpoint of another step, a corrupt checkpoint, a run without --step
+    assert run_main(export_main, [str(out), str(tmp_path / "step3"), "--step", "3"]) == 2
+    assert "not empty" in capsys.readouterr().err
+    assert run_main(export_main, [str(out / "checkpoints" / "checkpoint_0"), str(tmp_path / "x"), "--step", "6"]) == 2
+    assert "step 3, not of --step 6" in capsys.readouterr().err
+    assert run_main(export_main, [str(out), str(tmp_path / "y")]) == 2
+    assert "--step" in capsys.readouterr().err
+    broken = tmp_path / "run" / "checkpoints" / "checkpoint_0"
+    shutil.copytree(out / "checkpoints" / "checkpoint_0", broken)
+    with open(broken / "model.safetensors", "r+b") as f:
+        f.seek(-4, os.SEEK_END)
+        f.write(b"\0\0\0\1")
+    assert run_main(export_main, [str(broken), str(tmp_path / "z"), "--no-eval"]) == 2
+    assert "does not match its SHA-256" in capsys.readouterr().err

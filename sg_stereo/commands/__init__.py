@@ -2,15 +2,16 @@
 
 Every sub-command is one module of this package holding its parser and its ``main(argv) -> int``:
 
-=================  ====================================================
-``train``          :mod:`sg_stereo.commands.train` (also ``accelerate launch scripts/train.py``)
-``predict``        :mod:`sg_stereo.commands.predict`
-``evaluate``       :mod:`sg_stereo.commands.evaluate`
-``export``         :mod:`sg_stereo.commands.export`
-``convert``        :mod:`sg_stereo.commands.convert`
-``make-synthetic`` :mod:`sg_stereo.commands.make_synthetic`
-``env``            :mod:`sg_stereo.commands.env`
-=================  ====================================================
+=====================  ====================================================
+``train``              :mod:`sg_stereo.commands.train` (also ``accelerate launch scripts/train.py``)
+``predict``            :mod:`sg_stereo.commands.predict`
+``evaluate``           :mod:`sg_stereo.commands.evaluate`
+``export``             :mod:`sg_stereo.commands.export`
+``export-checkpoint``  :mod:`sg_stereo.commands.export_checkpoint`
+``convert``            :mod:`sg_stereo.commands.convert`
+``make-synthetic``     :mod:`sg_stereo.commands.make_synthetic`
+``env``                :mod:`sg_stereo.commands.env`
+=====================  ====================================================
 
 The dispatcher below imports a sub-command's module only when it runs, so ``sg-stereo --help`` starts at
 once; ``scripts/*.py`` call the same functions, so ``python scripts/X.py ...`` and ``sg-stereo X ...`` behave
@@ -41,6 +42,7 @@ COMMANDS: dict[str, Command] = {name: Command(f"sg_stereo.commands.{module}:main
     ("predict", "predict", "predict disparity maps of one pair or two folders of pairs"),
     ("evaluate", "evaluate", "score a model on SceneFlow, KITTI, Middlebury, synthetic or your folders"),
     ("export", "export", "export a model to ONNX"),
+    ("export-checkpoint", "export_checkpoint", "write one checkpoint of a training run as a model directory"),
     ("convert", "convert", "convert an official checkpoint into a save_pretrained directory"),
     ("make-synthetic", "make_synthetic", "write a synthetic SceneFlow-layout dataset"),
     ("env", "env", ENV_SUMMARY),

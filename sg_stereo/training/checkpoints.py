@@ -7,6 +7,8 @@
   checkpoint that verifies (:func:`resumable_checkpoint`), with a warning naming each one it skips.
 * ``output_dir``: ``save_pretrained`` of the model, ``README.md`` (model card), ``training_config.json``
   and ``eval_results.json``.
+* :func:`export_checkpoint` turns one ``checkpoint_N`` back into such a model directory (scored on the run's
+  held-out split), so that any checkpoint, not only the last, can be evaluated, compared and shipped.
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from typing import Any, Optional
 
 CHECKPOINT_STATE_FILE = "trainer_state.json"
 CHECKPOINT_MANIFEST_FILE = "manifest.json"
+CHECKPOINT_MODEL_FILE = "model.safetensors"  # what ``save_state`` writes for the one prepared model
+CHECKPOINT_TRAINER_STATE_FILE = "custom_checkpoint_0.pkl"  # the TrainerState, the one registered object
 
 logger = logging.getLogger("sg_stereo.training")
 
@@ -221,6 +225,101 @@ def save_model_directory(model, cfg, state: TrainerState, metrics: Optional[dict
                                  initial_metrics=state.initial_metrics, extra=extra)
     card.save(str(out / "README.md"))
     return card
+
+
+def checkpoint_for_step(output_dir: str | os.PathLike, step: int) -> Path:
+    """The ``checkpoint_N`` folder of ``output_dir`` written at optimiser step ``step`` (the folders are
+    numbered in save order, not by step: their ``trainer_state.json`` says the step).
+
+    Raises:
+        FileNotFoundError: no complete checkpoint of that step, naming the steps there are.
+    """
+    steps = {}
+    for path in checkpoint_dirs(output_dir):
+        if (path / CHECKPOINT_STATE_FILE).is_file():
+            steps[int(json.loads((path / CHECKPOINT_STATE_FILE).read_text())["step"])] = path
+    if step not in steps:
+        have = ", ".join(str(s) for s in sorted(steps)) or "none"
+        raise FileNotFoundError(f"{Path(output_dir) / 'checkpoints'}: no checkpoint of step {step} (steps there: {have})")
+    return steps[step]
+
+
+def export_checkpoint(checkpoint: str | os.PathLike, output_dir: str | os.PathLike, evaluate: bool = True,
+                      progress: bool = False) -> dict[str, Any]:
+    """Write the model of the checkpoint folder ``checkpoint`` as a model directory ``output_dir``, the one a
+    run writes (:func:`save_model_directory`: weights, config, card, ``training_config.json``,
+    ``eval_results.json``), scored on the run's held-out split unless ``evaluate`` is False.
+
+    The checkpoint is verified first (:func:`verify_checkpoint`). The model is rebuilt from the run's own
+    settings (``trainer_state.json``) and its weights are loaded strictly; the trainer state (step, training
+    seconds, initial metrics) is read with ``torch.load(weights_only=True)``. ``eval_results.json`` gains
+    ``exported_from`` (the checkpoint's folder name) and ``train_seconds`` up to that step, and
+    ``logs/train_log.jsonl`` is the run's log up to that step (when the run's log is beside the checkpoints),
+    so the directory can be shipped like a run's final model (``scripts/ship_model.py``). Returns
+    ``eval_results.json``'s content.
+
+    Raises:
+        CorruptCheckpointError: the checkpoint does not verify, or its weights do not fit the model.
+        FileNotFoundError: no such checkpoint folder.
+    """
+    import torch
+    from safetensors.torch import load_file
+
+    from ..modeling_sg import SGStereoModel
+    from .arguments import TrainingConfig
+    from .held_out import held_out_set, held_out_split
+
+    path = Path(checkpoint)
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such checkpoint folder")
+    problem = verify_checkpoint(path)
+    if problem is not None:
+        raise CorruptCheckpointError(f"{path}: {problem}")
+    saved = json.loads((path / CHECKPOINT_STATE_FILE).read_text())
+    out = Path(output_dir)
+    if out.resolve() == path.resolve() or path.resolve() in out.resolve().parents:
+        raise ValueError(f"{out}: the export must not be written into the checkpoint it reads")
+    cfg = TrainingConfig.from_dict({**saved["config"], "output_dir": str(out)})
+    model = SGStereoModel(cfg.sg_config())
+    weights = path / CHECKPOINT_MODEL_FILE
+    if not weights.is_file():
+        raise CorruptCheckpointError(f"{path}: no {CHECKPOINT_MODEL_FILE} (not a checkpoint of one sg_stereo model)")
+    result = model.load_state_dict(load_file(str(weights)), strict=False)
+    if result.missing_keys or result.unexpected_keys:
+        raise CorruptCheckpointError(
+            f"{weights}: the weights do not fit the run's {cfg.backbone} model ({len(result.missing_keys)} missing, "
+            f"{len(result.unexpected_keys)} unexpected keys, e.g. "
+            f"{(result.missing_keys + result.unexpected_keys)[0]})")
+    model.eval()
+    state = TrainerState()
+    state_file = path / CHECKPOINT_TRAINER_STATE_FILE
+    if state_file.is_file():
+        state.load_state_dict(torch.load(state_file, map_location="cpu", weights_only=True))
+    state.step, state.epoch = int(saved["step"]), int(saved["epoch"])
+
+    metrics = summary = None
+    split = held_out_split(cfg) if evaluate else None
+    if split is not None:
+        from ..evaluation import evaluate as score
+        from ..inference import StereoPredictor
+
+        dataset = held_out_set(cfg, split, model.config.max_disp)
+        scored = score(StereoPredictor(model), dataset, dataset_name=cfg.dataset, max_images=cfg.eval_max_pairs,
+                       progress=progress)
+        summary = scored["summary"]
+        metrics = summary.get("all")
+        logger.info("%s (step %d) on %s: EPE %.3f px, D1 %.2f %%, bad-3 %.2f %%", path.name, state.step, split,
+                    metrics["epe"], metrics["d1"], metrics["bad3"])
+    extra = {"train_seconds": round(state.train_seconds, 2), "total_steps": saved.get("total_steps"),
+             "exported_from": f"checkpoints/{path.name}"}
+    save_model_directory(model, cfg, state, metrics, split, extra, summary)
+    log = path.parent.parent / "logs" / "train_log.jsonl"
+    if log.is_file():
+        records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+        kept = [r for r in records if r.get("step", 0) <= state.step and r.get("event") != "end"]  # "end": the run's
+        (out / "logs").mkdir(parents=True, exist_ok=True)
+        (out / "logs" / "train_log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
+    return json.loads((out / "eval_results.json").read_text())
 
 
 def push_model_to_hub(model, card, repo_id: str, private: bool = False) -> None:
