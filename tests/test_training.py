@@ -654,3 +654,50 @@ def test_export_checkpoint_equals_the_run_at_its_step(uninterrupted, tmp_path, c
         f.write(b"\0\0\0\1")
     assert run_main(export_main, [str(broken), str(tmp_path / "z"), "--no-eval"]) == 2
     assert "does not match its SHA-256" in capsys.readouterr().err
+
+
+def test_trainer_state_is_json_and_a_legacy_pickle_resumes_without_free_unpickling(uninterrupted, tmp_path, capsys):
+    """The trainer state is in ``trainer_state.json`` (no pickle in a new checkpoint). A checkpoint of the older
+    format (the state in accelerate's ``custom_checkpoint_0.pkl``) still resumes to the uninterrupted weights,
+    its pickle read with ``weights_only=True``: one that would run code is refused with one error line."""
+    import pickle
+
+    from sg_stereo.commands.train import main as train_main
+    from sg_stereo.training.checkpoints import read_trainer_state, write_manifest
+
+    cfg, result, out = uninterrupted
+    ckpt = out / "checkpoints" / "checkpoint_0"
+    assert not list(ckpt.glob("custom_checkpoint_*.pkl"))
+    state = read_trainer_state(ckpt)
+    assert state["step"] == 3 and state["initial_metrics"] == result["initial_metrics"]
+
+    legacy = tmp_path / "legacy"
+    shutil.copytree(ckpt, legacy / "checkpoints" / "checkpoint_0")
+    old = legacy / "checkpoints" / "checkpoint_0"
+    saved = json.loads((old / "trainer_state.json").read_text())
+    torch.save(saved.pop("trainer_state"), old / "custom_checkpoint_0.pkl")
+    (old / "trainer_state.json").write_text(json.dumps(saved))
+    write_manifest(old)
+    assert read_trainer_state(old) == state
+    resumed = train(TrainingConfig(**{**cfg.to_dict(), "output_dir": str(legacy), "resume": "latest"}))
+    assert resumed["resumed_step"] == 3 and resumed["initial_metrics"] == result["initial_metrics"]
+    a, b = load_file(str(out / "model.safetensors")), load_file(str(legacy / "model.safetensors"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+    class RunsCode:
+        def __reduce__(self):
+            return (os.system, ("echo unpickled > " + str(tmp_path / "ran"),))
+
+    evil = tmp_path / "evil"
+    shutil.copytree(old, evil / "checkpoints" / "checkpoint_0")
+    with open(evil / "checkpoints" / "checkpoint_0" / "custom_checkpoint_0.pkl", "wb") as f:
+        pickle.dump({"step": RunsCode()}, f)
+    write_manifest(evil / "checkpoints" / "checkpoint_0")
+    with pytest.raises(CorruptCheckpointError, match="plain values"):
+        read_trainer_state(evil / "checkpoints" / "checkpoint_0")
+    code = train_main(["--backbone", "msnet2d", "--max-disp", "32", "--dataset", "synthetic", "--data-root",
+                       str(cfg.data_root), "--synthetic-max-disp", "32", "--crop-size", "32", "64",
+                       "--output-dir", str(evil), "--resume", "latest", "--no-progress-bar", "--num-workers", "0"])
+    assert code == 2 and not (tmp_path / "ran").exists()
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(err) == 1 and "plain values" in err[0], err

@@ -1,8 +1,9 @@
 """What a run writes: ``save_state`` checkpoints (with :class:`TrainerState`) and the model directory.
 
 * ``output_dir/checkpoints/checkpoint_N``: ``accelerator.save_state`` (model, optimiser, scheduler, RNG
-  states, :class:`TrainerState`), ``trainer_state.json``, then ``manifest.json`` (every file's size and
-  SHA-256), written last: a folder without it is an interrupted save. Before resuming, the checkpoint is
+  states), ``trainer_state.json`` (the :class:`TrainerState` and the run's settings: JSON, not a pickle that
+  ``accelerate`` would read back with ``weights_only=False``; :func:`read_trainer_state`), then
+  ``manifest.json`` (every file's size and SHA-256), written last: a folder without it is an interrupted save. Before resuming, the checkpoint is
   verified against its manifest (:func:`verify_checkpoint`); ``resume="latest"`` falls back to the newest
   checkpoint that verifies (:func:`resumable_checkpoint`), with a warning naming each one it skips.
 * ``output_dir``: ``save_pretrained`` of the model, ``README.md`` (model card), ``training_config.json``
@@ -13,6 +14,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -20,14 +22,17 @@ import logging
 import os
 import re
 import struct
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Iterator, Optional
 
 CHECKPOINT_STATE_FILE = "trainer_state.json"
 CHECKPOINT_MANIFEST_FILE = "manifest.json"
 CHECKPOINT_MODEL_FILE = "model.safetensors"  # what ``save_state`` writes for the one prepared model
-CHECKPOINT_TRAINER_STATE_FILE = "custom_checkpoint_0.pkl"  # the TrainerState, the one registered object
+# Where checkpoints written before the trainer state moved into trainer_state.json held it (accelerate's
+# register_for_checkpointing pickle); read with torch.load(weights_only=True), a dict of plain values.
+LEGACY_TRAINER_STATE_FILE = "custom_checkpoint_0.pkl"
 
 logger = logging.getLogger("sg_stereo.training")
 
@@ -188,6 +193,54 @@ def next_checkpoint_number(output_dir: str | os.PathLike) -> int:
     return _checkpoint_number(existing[-1]) + 1 if existing else 0
 
 
+def read_trainer_state(path: str | os.PathLike) -> dict[str, Any]:
+    """The :class:`TrainerState` values of the checkpoint folder ``path``: ``trainer_state.json``'s
+    ``trainer_state``, or, in a checkpoint written before it held them, the legacy pickle read with
+    ``torch.load(weights_only=True)`` (plain values only; nothing in a checkpoint is unpickled freely).
+
+    Raises:
+        CorruptCheckpointError: neither is there or readable.
+    """
+    path = Path(path)
+    try:
+        saved = json.loads((path / CHECKPOINT_STATE_FILE).read_text())
+    except (OSError, ValueError) as error:
+        raise CorruptCheckpointError(f"{path}: {CHECKPOINT_STATE_FILE} is unreadable ({error})") from None
+    if isinstance(saved.get("trainer_state"), dict):
+        return saved["trainer_state"]
+    legacy = path / LEGACY_TRAINER_STATE_FILE
+    if legacy.is_file():
+        import pickle
+
+        import torch
+
+        try:
+            state = torch.load(legacy, map_location="cpu", weights_only=True)
+        except (pickle.UnpicklingError, RuntimeError, EOFError) as error:
+            raise CorruptCheckpointError(f"{legacy}: not a trainer state of plain values ({error})") from None
+        if isinstance(state, dict):
+            return state
+    raise CorruptCheckpointError(f"{path}: no trainer state (neither in {CHECKPOINT_STATE_FILE} nor {legacy.name})")
+
+
+@contextlib.contextmanager
+def accelerate_state_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """The folder to hand ``accelerator.load_state``: ``path`` itself, or, for a checkpoint that still holds
+    the legacy trainer-state pickle, a temporary folder of links to its files without it. ``load_state``
+    unpickles such files with ``weights_only=False`` and refuses a folder whose count of them differs from
+    the registered objects; :func:`read_trainer_state` reads the state safely instead."""
+    path = Path(path)
+    legacy = [p for p in path.iterdir() if re.fullmatch(r"custom_checkpoint_\d+\.pkl", p.name)]
+    if not legacy:
+        yield path
+        return
+    with tempfile.TemporaryDirectory(prefix="sg_stereo_resume_") as tmp:
+        for p in path.iterdir():
+            if p not in legacy:
+                os.symlink(p.resolve(), Path(tmp) / p.name)
+        yield Path(tmp)
+
+
 def save_checkpoint(accelerator, state: TrainerState, total_steps: int, config: dict[str, Any]) -> Optional[Path]:
     """``save_state`` into the next ``checkpoint_N`` (every process), then ``trainer_state.json`` and the
     manifest (main process, once every process has written its files)."""
@@ -197,7 +250,7 @@ def save_checkpoint(accelerator, state: TrainerState, total_steps: int, config: 
     if accelerator.is_main_process:
         (path / CHECKPOINT_STATE_FILE).write_text(json.dumps(
             {"step": state.step, "epoch": state.epoch, "batch_in_epoch": state.batch_in_epoch,
-             "total_steps": total_steps, "config": config}, indent=2) + "\n")
+             "total_steps": total_steps, "trainer_state": state.state_dict(), "config": config}, indent=2) + "\n")
         write_manifest(path)
     accelerator.wait_for_everyone()
     return path
@@ -252,7 +305,7 @@ def export_checkpoint(checkpoint: str | os.PathLike, output_dir: str | os.PathLi
 
     The checkpoint is verified first (:func:`verify_checkpoint`). The model is rebuilt from the run's own
     settings (``trainer_state.json``) and its weights are loaded strictly; the trainer state (step, training
-    seconds, initial metrics) is read with ``torch.load(weights_only=True)``. ``eval_results.json`` gains
+    seconds, initial metrics) comes from :func:`read_trainer_state`. ``eval_results.json`` gains
     ``exported_from`` (the checkpoint's folder name) and ``train_seconds`` up to that step, and
     ``logs/train_log.jsonl`` is the run's log up to that step (when the run's log is beside the checkpoints),
     so the directory can be shipped like a run's final model (``scripts/ship_model.py``). Returns
@@ -262,7 +315,6 @@ def export_checkpoint(checkpoint: str | os.PathLike, output_dir: str | os.PathLi
         CorruptCheckpointError: the checkpoint does not verify, or its weights do not fit the model.
         FileNotFoundError: no such checkpoint folder.
     """
-    import torch
     from safetensors.torch import load_file
 
     from ..modeling_sg import SGStereoModel
@@ -292,9 +344,7 @@ def export_checkpoint(checkpoint: str | os.PathLike, output_dir: str | os.PathLi
             f"{(result.missing_keys + result.unexpected_keys)[0]})")
     model.eval()
     state = TrainerState()
-    state_file = path / CHECKPOINT_TRAINER_STATE_FILE
-    if state_file.is_file():
-        state.load_state_dict(torch.load(state_file, map_location="cpu", weights_only=True))
+    state.load_state_dict(read_trainer_state(path))
     state.step, state.epoch = int(saved["step"]), int(saved["epoch"])
 
     metrics = summary = None

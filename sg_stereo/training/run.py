@@ -15,8 +15,9 @@ import torch
 
 from ..modeling_sg import count_parameters
 from .arguments import MAIN_JOB_STEPS, TrainingConfig
-from .checkpoints import (CorruptCheckpointError, TrainerState, next_checkpoint_number, resumable_checkpoint,
-                          save_checkpoint, save_model_directory, verify_checkpoint)
+from .checkpoints import (CorruptCheckpointError, TrainerState, accelerate_state_dir, next_checkpoint_number,
+                          read_trainer_state, resumable_checkpoint, save_checkpoint, save_model_directory,
+                          verify_checkpoint)
 from .data import ensure_synthetic, mixed_in_config, training_loader, training_set
 from .held_out import evaluate_held_out, held_out_set, held_out_split
 from .models import build_model, build_optimizer
@@ -259,15 +260,16 @@ def start_run(cfg: TrainingConfig) -> Run:
                    int(math.ceil(cfg.epochs * steps_per_epoch)) if cfg.epochs is not None else MAIN_JOB_STEPS)
     scheduler = accelerator.prepare(build_scheduler(getattr(optimizer, "optimizer", optimizer), cfg.lr_schedule, cfg.lr,
                                                     total_steps, steps_per_epoch))
-    state = TrainerState()
-    accelerator.register_for_checkpointing(state)
+    state = TrainerState()  # saved in trainer_state.json (save_checkpoint), not as an accelerate pickle
     unwrapped = accelerator.unwrap_model(model)
     logger.info("%s: %d parameters (%d at inference), %d training pairs, %d batches/epoch/process, %d steps",
                 cfg.backbone, count_parameters(unwrapped), count_parameters(unwrapped, inference_only=True),
                 len(train_set), batches_per_epoch, total_steps)
     if resume_from is not None:
         logger.info("resuming from %s", resume_from)
-        accelerator.load_state(str(resume_from))
+        with accelerate_state_dir(resume_from) as state_dir:
+            accelerator.load_state(str(state_dir))
+        state.load_state_dict(read_trainer_state(resume_from))
         logger.info("resumed at step %d (epoch %d, batch %d of the epoch)", state.step, state.epoch, state.batch_in_epoch)
         if state.num_processes != accelerator.num_processes:
             logger.warning("the checkpoint was written by %d process(es), this run has %d: the position inside the "
