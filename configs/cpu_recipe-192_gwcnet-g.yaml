@@ -17,9 +17,12 @@
 #  - disparity_weight 0.004: a smooth-L1 term on each head's soft-argmax disparity beside SG, which charges the
 #    far tail's pull on the mean directly. 0.004 gives the two terms equal gradient norms at the start (the
 #    shipped weights at range 192, 8 batches of these crops: |grad smooth-L1| / |grad SG| median 272, 58-421);
-#    the fourth run is the third with this one change (same start, data, schedule and seed), and it is the
+#    the fourth run is the third with this one change (same start, data, schedule and seed), and it was the
 #    shipped model (96 px set 5.42 px / 24.86 % bad-2, 192 px set 19.67 px / 50.36 %; the third run: 6.14 / 33.68,
 #    21.64 / 64.02). Since then init_from points at a 192 px model: a rerun adds training to the shipped weights;
+#  - disparity_weight 0.01 since the fifth run: from the fourth run's model, a fresh 800-step schedule with the
+#    weight raised from 0.004 gave 96 px set 5.02 px / 22.05 % bad-2, 192 px set 18.72 px / 45.43 %; it is the
+#    shipped model, so the next rerun starts from it;
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
@@ -32,7 +35,7 @@ d_ext: 16
 interpolation: bilinear
 sigma: 0.5
 sg_lambda: 0.5
-disparity_weight: 0.004
+disparity_weight: 0.01
 init_from: pretrained/sg-stereo-synthetic
 
 # ---- data
