@@ -108,16 +108,12 @@ def main(argv: list[str] | None = None) -> None:
     if not 0 < args.low_max < args.far_from:
         p.error(f"need 0 < --low-max < --far-from, got {args.low_max:g} and {args.far_from:g}")
 
-    from sg_stereo.evaluation import load_eval_dataset
-    from sg_stereo.training.arguments import TrainingConfig
-    from sg_stereo.training.data import ensure_synthetic
+    from sg_stereo.training.held_out import recipe_held_out_set
 
-    overrides = {} if args.train_pairs is None else {"synthetic_pairs": args.train_pairs}
-    cfg = TrainingConfig.from_yaml(args.recipe, **overrides)
-    if not cfg.dataset_spec.generated:
-        p.error(f"{args.recipe} does not train on a generated synthetic set")
-    root = ensure_synthetic(cfg)
-    dataset = load_eval_dataset("synthetic", root, "test", pass_="finalpass")
+    try:
+        cfg, root, dataset = recipe_held_out_set(args.recipe, args.train_pairs)
+    except ValueError as error:
+        p.error(str(error))
     indices = args.pairs if args.pairs is not None else list(range(len(dataset)))
     bad = [i for i in indices if not 0 <= i < len(dataset)]
     if bad:

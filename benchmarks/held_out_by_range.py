@@ -73,16 +73,12 @@ def main(argv: list[str] | None = None) -> None:
     if not 0 < args.top_fraction < 1:
         p.error(f"--top-fraction must lie in (0, 1), got {args.top_fraction}")
 
-    from sg_stereo.evaluation import load_eval_dataset
-    from sg_stereo.training.arguments import TrainingConfig
-    from sg_stereo.training.data import ensure_synthetic
+    from sg_stereo.training.held_out import recipe_held_out_set
 
-    overrides = {} if args.train_pairs is None else {"synthetic_pairs": args.train_pairs}
-    cfg = TrainingConfig.from_yaml(args.recipe, **overrides)
-    if not cfg.dataset_spec.generated:
-        p.error(f"{args.recipe} does not train on a generated synthetic set")
-    root = ensure_synthetic(cfg)
-    dataset = load_eval_dataset("synthetic", root, "test", max_disp=args.mask_max, pass_="finalpass")
+    try:
+        cfg, root, dataset = recipe_held_out_set(args.recipe, args.train_pairs, max_disp=args.mask_max)
+    except ValueError as error:
+        p.error(str(error))
     if args.max_pairs is not None:
         dataset = [dataset[i] for i in range(min(args.max_pairs, len(dataset)))]
     range_max = float(cfg.synthetic_max_disp)

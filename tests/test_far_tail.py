@@ -1,5 +1,6 @@
 """benchmarks/far_tail.py: the far-tail mass and its pull on the soft-argmax, on hand-made distributions,
-and the benchmark end to end on a tiny generated set with a seeded model."""
+and the benchmark end to end on a tiny generated set with a seeded model; the recipe held-out set that it and
+benchmarks/held_out_by_range.py read (``sg_stereo.training.recipe_held_out_set``)."""
 
 from __future__ import annotations
 
@@ -66,3 +67,34 @@ def test_far_tail_of_a_seeded_model_agrees_with_the_predictor(tmp_path):
     assert 0.0 <= row["far_mass_median"] <= 1.0 and 0.0 <= row["far_mass_mean"] <= 1.0
     assert row["pull_mean"] >= 0.0
     assert "| " + str(tmp_path / "model") in ft.format_rows([row])
+
+
+def test_recipe_held_out_set_is_the_recipes_test_split(tmp_path, monkeypatch):
+    """What benchmarks/far_tail.py and benchmarks/held_out_by_range.py read: the recipe's generated held-out
+    pairs (the count its YAML asks for, generated into the cache once), masked at ``max_disp``; a recipe on
+    another dataset is a ValueError naming it."""
+    import numpy as np
+
+    from sg_stereo.training import recipe_held_out_set
+
+    monkeypatch.chdir(tmp_path)
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("backbone: msnet2d\nmax_disp: 32\ndataset: synthetic\nsynthetic_pairs: 4\nsynthetic_test_pairs: 2\n"
+                      "synthetic_size: [64, 128]\nsynthetic_max_disp: 24\nsynthetic_seed: 3\n")
+    cfg, root, dataset = recipe_held_out_set(recipe, max_disp=12.0)
+    assert len(dataset) == 2 and cfg.synthetic_test_pairs == 2
+    assert Path(root).is_dir() and Path(root).resolve().is_relative_to(tmp_path.resolve())
+    gt = np.asarray(dataset[0]["disparity"])
+    assert gt.shape == (64, 128) and gt.max() > 12.0  # the set reaches past the mask ...
+    valid = np.asarray(dataset[0]["valid"])
+    assert valid.any() and not (valid & (gt >= 12.0)).any()  # ... which the max_disp bound leaves out of `valid`
+    _, _, unbounded = recipe_held_out_set(recipe)  # the loader's default bound, 192 px: every pixel with gt
+    assert np.asarray(unbounded[0]["valid"])[gt >= 12.0].all()
+    _, root_more, more = recipe_held_out_set(recipe, train_pairs=6)
+    assert root_more != root and len(more) == 2  # another training count, the same held-out pairs
+    assert all(torch.equal(torch.as_tensor(a["left"]), torch.as_tensor(b["left"])) for a, b in zip(dataset, more))
+
+    other = tmp_path / "kitti.yaml"
+    other.write_text("backbone: msnet2d\ndataset: kitti2015\ndata_root: nowhere\n")
+    with pytest.raises(ValueError, match="does not train on a generated synthetic set"):
+        recipe_held_out_set(other)

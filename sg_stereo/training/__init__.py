@@ -53,7 +53,7 @@ from .checkpoints import (
     verify_checkpoint,
 )
 from .data import EpochShuffleSampler, StereoTrainingSet, ensure_synthetic, synthetic_root, training_transform
-from .held_out import evaluate_held_out, held_out_set, held_out_split
+from .held_out import evaluate_held_out, held_out_set, held_out_split, recipe_held_out_set
 from .loop import train
 from .models import build_model, parameter_digest
 from .run_logging import RunLogger
@@ -64,7 +64,7 @@ __all__ = [
     "MIXED_PRECISION", "REPORT_TO", "CorruptCheckpointError", "DataArguments", "EpochShuffleSampler", "ModelArguments", "RunLogger",
     "StereoTrainingSet", "TrainerState", "TrainingArguments", "TrainingConfig", "build_model", "build_scheduler",
     "checkpoint_dirs", "ensure_synthetic", "evaluate_held_out", "held_out_set",
-    "held_out_split", "latest_checkpoint", "lr_lambda_factory", "parameter_digest", "parse_interval",
+    "held_out_split", "latest_checkpoint", "recipe_held_out_set", "lr_lambda_factory", "parameter_digest", "parse_interval",
     "push_model_to_hub", "resumable_checkpoint", "save_model_directory", "synthetic_root", "train",
     "training_transform", "verify_checkpoint",
 ]

@@ -6,6 +6,7 @@ gets from the saved model directory.
 
 from __future__ import annotations
 
+import os
 from typing import Any, Optional
 
 from ..evaluation import DEFAULT_SPLITS, evaluate, evaluation_max_disp, load_eval_dataset
@@ -25,6 +26,27 @@ def held_out_set(cfg: TrainingConfig, split: str, model_max_disp: float):
     max_disp = evaluation_max_disp(cfg.dataset, model_max_disp)
     return load_eval_dataset(cfg.dataset, data_root(cfg), split, max_disp=max_disp,
                              **loader_options(cfg, cfg.eval_list_file))
+
+
+def recipe_held_out_set(recipe: str | os.PathLike, train_pairs: Optional[int] = None,
+                        max_disp: Optional[float] = None):
+    """``(cfg, root, dataset)``: the synthetic held-out split of a training recipe (YAML), its finalpass pairs
+    (uint8 images, no augmentation), generated into the recipe's cache folder first if it is not there.
+
+    ``train_pairs`` generates the set with that many training pairs instead of the recipe's (the held-out
+    pairs do not depend on it); ``max_disp`` is the evaluation mask's bound (``0 < gt < max_disp``).
+
+    Raises:
+        ValueError: the recipe does not train on a generated synthetic set.
+    """
+    from .data import ensure_synthetic
+
+    overrides = {} if train_pairs is None else {"synthetic_pairs": train_pairs}
+    cfg = TrainingConfig.from_yaml(recipe, **overrides)
+    if not cfg.dataset_spec.generated:
+        raise ValueError(f"{recipe} does not train on a generated synthetic set")
+    root = ensure_synthetic(cfg)
+    return cfg, root, load_eval_dataset("synthetic", root, "test", max_disp=max_disp, pass_="finalpass")
 
 
 def evaluate_held_out(model, dataset, cfg: TrainingConfig, accelerator, progress: bool = False) -> dict[str, Any]:
