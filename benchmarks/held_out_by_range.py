@@ -89,8 +89,8 @@ def main(argv: list[str] | None = None) -> None:
           f"{args.threads} threads")
     print(format_rows(rows))
     if args.json:
-        args.json.write_text(json.dumps({"recipe": str(args.recipe), "pairs": len(dataset), "mask_max": args.mask_max,
-                                         "high_from": high, "rows": rows}, indent=2))
+        args.json.write_text(json.dumps({"recipe": str(args.recipe), "train_pairs": args.train_pairs, "pairs": len(dataset),
+                                         "mask_max": args.mask_max, "high_from": high, "rows": rows}, indent=2))
 
 
 if __name__ == "__main__":

@@ -1,14 +1,22 @@
 """Make a trained run the shipped default model: copy its model directory into ``pretrained/<name>/`` and
 add the Middlebury Motorcycle comparison to its model card.
 
-    python benchmarks/middlebury_motorcycle.py --model outputs/sg-stereo-synthetic --bf16 --json motorcycle.json
-    python scripts/ship_model.py outputs/sg-stereo-synthetic --motorcycle-json motorcycle.json
+    python benchmarks/middlebury_motorcycle.py --model outputs/sg-stereo-synthetic --repeats 2 --untuned-sgbm \
+        --json motorcycle.json
+    python scripts/ship_model.py outputs/sg-stereo-synthetic --motorcycle-json motorcycle.json \
+        --held-out-json held_out_192.json --held-out-json held_out_96.json --speed-json speed.json \
+        --label outputs/sg-stereo-synthetic="this model" --motorcycle-candidates 3 --selection selection.md
 
 Copied: ``config.json``, ``model.safetensors``, ``README.md`` (the card ``scripts/train.py`` wrote),
 ``training_config.json`` and ``eval_results.json`` -- no checkpoints or logs. The card gains a section with
 the benchmark's table (ours, bf16 if measured, and OpenCV SGBM on the same pair) and the held-out curve
-of the run; with ``--held-out-json`` (``benchmarks/held_out_by_range.py``) the held-out errors by range,
-with ``--speed-json`` (``benchmarks/default_model_speed.py``) the inference time and memory at 500x741.
+of the run; with ``--held-out-json`` (``benchmarks/held_out_by_range.py``, once per held-out set) the held-out
+errors by range, with ``--speed-json`` (``benchmarks/default_model_speed.py``) the inference time and memory at
+500x741. ``--label MODEL=TEXT`` renames a model's rows in those tables (e.g. a run folder to "this model");
+``--provenance`` adds a paragraph under the training command (what the run started from); ``--selection`` (a
+text or a file) says how the checkpoint was chosen on the held-out sets, and ``--motorcycle-candidates N`` how
+many candidates have been scored on Motorcycle, which the card must state. The Motorcycle section quotes the
+benchmark's options as its JSON records them (repeats, scale, threads, bf16, untuned SGBM).
 ``eval_results.json`` gains ``accumulated_train_seconds``: this run's training time plus that of the
 model it started from (``init_from``, read from that model's ``eval_results.json``), so the hours add up
 across the sessions that fine-tune the shipped model in turn. The directory must stay under 30 MB (checked).
@@ -21,6 +29,7 @@ import json
 import shutil
 import sys
 from pathlib import Path
+from typing import Optional
 
 REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
@@ -32,15 +41,17 @@ FILES = ("config.json", "model.safetensors", "README.md", "training_config.json"
 LIMIT_BYTES = 30 * 2**20
 
 
-def training_section(run: Path, command: str) -> str:
+def training_section(run: Path, command: str, provenance: Optional[str] = None) -> str:
     results = json.loads((run / "eval_results.json").read_text())
     records = [json.loads(line) for line in (run / "logs" / "train_log.jsonl").read_text().splitlines() if line.strip()]
     ends = [r for r in records if r.get("event") == "end"]
     wall = ends[-1]["wall_seconds"] if ends else None
     m, m0 = results["metrics"], results.get("initial_metrics") or {}
     constant = ((results.get("constant_prediction") or {}).get("all")) or {}
-    lines = ["## How this model was made", "", f"    {command}", "",
-             f"{results['step']} optimiser steps, {results.get('train_seconds', 0) / 60:.1f} min of training"
+    lines = ["## How this model was made", "", f"    {command}", ""]
+    if provenance:
+        lines += [provenance.strip(), ""]
+    lines += [f"{results['step']} optimiser steps, {results.get('train_seconds', 0) / 60:.1f} min of training"
              + (f", {wall / 60:.1f} min wall time in all (set generation and evaluations included)" if wall else "")
              + " on 2 CPU cores.", "",
              "| held-out synthetic pairs | EPE (px) | D1 (%) | bad-3 (%) |", "|---|---|---|---|"]
@@ -68,34 +79,65 @@ def accumulated_seconds(run: Path) -> tuple[float, float]:
     return own, own + before
 
 
-def held_out_section(report: dict) -> str:
-    lines = ["## Held-out synthetic pairs by range", "",
-             f"`python benchmarks/held_out_by_range.py --recipe {report['recipe']}`: {report['pairs']} held-out pairs of the "
-             f"recipe's generator, every pixel with 0 < gt < {report['mask_max']:g} px scored for every model (a smaller "
-             f"range is charged for what it cannot reach); low: gt < 10 px, high: gt >= {report['high_from']:g} px "
-             "(the top 10 % of the set's range), mid: the rest; EPE in px, bad-2 in %.", "",
-             "| model | range (px) | EPE | bad-2 (%) | bad-3 (%) | low: EPE / bad-2 | mid: EPE / bad-2 | high: EPE / bad-2 |",
-             "|---|---|---|---|---|---|---|---|"]
+def _label(model: str, labels: dict[str, str]) -> str:
+    """``model`` (a path as a benchmark printed it) under its ``--label`` name, trailing slashes ignored."""
+    return labels.get(model.rstrip("/"), model)
+
+
+def held_out_section(report: dict, labels: Optional[dict[str, str]] = None, first: bool = True) -> str:
+    """The held-out errors by range of one ``held_out_by_range.py`` report; ``first=False`` for a further set (no
+    section title)."""
+    labels = labels or {}
+    options = f"--recipe {report['recipe']}"
+    if report.get("train_pairs") is not None:
+        options += f" --train-pairs {report['train_pairs']}"
+    options += f" --mask-max {report['mask_max']:g}"
+    lines = (["## Held-out synthetic pairs by range", ""] if first else []) + [
+        f"`python benchmarks/held_out_by_range.py {options}`: {report['pairs']} held-out pairs of the "
+        f"recipe's generator, every pixel with 0 < gt < {report['mask_max']:g} px scored for every model (a smaller "
+        f"range is charged for what it cannot reach); low: gt < 10 px, high: gt >= {report['high_from']:g} px "
+        "(the top 10 % of the set's range), mid: the rest; EPE in px, bad-2 in %.", "",
+        "| model | range (px) | EPE | bad-2 (%) | bad-3 (%) | low: EPE / bad-2 | mid: EPE / bad-2 | high: EPE / bad-2 |",
+        "|---|---|---|---|---|---|---|---|"]
     for r in report["rows"]:
         a, b = r["all"], r["by_range"]
         cells = [f"{b[k]['epe']:.2f} / {b[k]['bad2']:.1f}" if b[k]["pixels"] else "-" for k in ("low", "mid", "high")]
-        lines.append(f"| {r.get('label', r['model'])} | {r['max_disp']} | {a['epe']:.2f} | {a['bad2']:.2f} | {a['bad3']:.2f} | "
+        name = r.get("label") or _label(r["model"], labels)
+        lines.append(f"| {_label(name, labels or {})} | {r['max_disp']} | {a['epe']:.2f} | {a['bad2']:.2f} | {a['bad3']:.2f} | "
                      + " | ".join(cells) + " |")
     return "\n".join(lines + [""])
 
 
-def speed_section(report: dict) -> str:
+def speed_section(report: dict, labels: Optional[dict[str, str]] = None) -> str:
     lines = ["## Inference time and memory", "",
              f"`python benchmarks/default_model_speed.py`: Middlebury Motorcycle (500x741), the default predictor in "
              f"float32, {report['threads']} threads, {report['cpu']}; median of the timed calls, each model in its own "
              "process. `reference`: a random-init model of the configuration shipped before (GwcNet-g, range 96 px, d_ext 16).", "",
              "| model | range (px) | time (s) | x reference | peak RSS (GB) |", "|---|---|---|---|---|"]
     for name, r in report["results"].items():
-        lines.append(f"| {name} | {r['max_disp']} | {r['median_s']:.2f} | {r['ratio']:.2f} | {r['peak_gb']:.2f} |")
+        lines.append(f"| {_label(name, labels or {})} | {r['max_disp']} | {r['median_s']:.2f} | {r['ratio']:.2f} | {r['peak_gb']:.2f} |")
     return "\n".join(lines + [""])
 
 
-def motorcycle_section(report: dict) -> str:
+def motorcycle_options(report: dict) -> str:
+    """The ``middlebury_motorcycle.py`` options that shaped ``report`` (paths such as --model and --json left out)."""
+    options = []
+    if report.get("scale", 1.0) != 1.0:
+        options.append(f"--scale {report['scale']:g}")
+    if report.get("threads", 2) != 2:
+        options.append(f"--threads {report['threads']}")
+    if report.get("repeats", 1) != 1:
+        options.append(f"--repeats {report['repeats']}")
+    if "ours-bf16" in report["methods"]:
+        options.append("--bf16")
+    if "sgbm-untuned" in report["methods"]:
+        options.append("--untuned-sgbm")
+    if report.get("lr_check"):
+        options.append("--lr-check")
+    return " ".join(["python benchmarks/middlebury_motorcycle.py"] + options)
+
+
+def motorcycle_section(report: dict, candidates: Optional[int] = None) -> str:
     rows = ["| method | EPE (px) | bad-1 (%) | bad-2 (%) | bad-3 (%) | D1 (%) | time (s) |", "|---|---|---|---|---|---|---|"]
     for name, r in report["methods"].items():
         label = {"ours": "this model (float32)", "ours-bf16": "this model (bfloat16)",
@@ -106,13 +148,18 @@ def motorcycle_section(report: dict) -> str:
     text = [
         "## Middlebury Motorcycle against SGBM",
         "",
-        f"`python benchmarks/middlebury_motorcycle.py --bf16` on scikit-image's copy of the Middlebury 2014 Motorcycle pair "
+        f"`{motorcycle_options(report)}` on scikit-image's copy of the Middlebury 2014 Motorcycle pair "
         f"({w}x{h}, all {report['valid_pixels']} pixels with ground truth, {report['threads']} CPU threads, "
         f"{report['device']}). The model never saw a real image; the first SGBM's parameters were tuned on this pair.",
         "",
         *rows,
         "",
     ]
+    if candidates is not None:
+        text += [f"Motorcycle is the report, never the choice: {candidates} candidate model{'s' if candidates != 1 else ''} "
+                 "of this recipe's line (this one included) "
+                 f"{'have' if candidates != 1 else 'has'} been scored on it, each once, after it was chosen on the "
+                 "synthetic held-out sets.", ""]
     bf16 = report["methods"].get("ours-bf16")
     if bf16:
         text += [f"bfloat16 moves the disparities by {bf16['mean_abs_diff_to_fp32']:.3f} px on average "
@@ -128,13 +175,34 @@ def main(argv=None) -> int:
                    help="the training command quoted in the card")
     p.add_argument("--name", default=DEFAULT_MODEL_NAME, help=f"directory name under pretrained/ (default {DEFAULT_MODEL_NAME})")
     p.add_argument("--dest", type=Path, default=REPO / "pretrained")
-    p.add_argument("--held-out-json", type=Path, default=None, help="benchmarks/held_out_by_range.py --json output")
+    p.add_argument("--held-out-json", type=Path, action="append", default=[],
+                   help="benchmarks/held_out_by_range.py --json output (repeat for several held-out sets)")
+    p.add_argument("--label", action="append", default=[], metavar="MODEL=TEXT",
+                   help="rename MODEL's rows in the held-out and speed tables (repeatable)")
+    p.add_argument("--provenance", default=None, help="a paragraph under the training command: what the run started from")
+    p.add_argument("--selection", default=None,
+                   help="how the checkpoint was chosen on the held-out sets: a text, or the path of a text file")
+    p.add_argument("--motorcycle-candidates", type=int, default=None,
+                   help="how many candidate models of this line have been scored on Motorcycle (stated in the card)")
     p.add_argument("--speed-json", type=Path, default=None, help="benchmarks/default_model_speed.py --json output")
     args = p.parse_args(argv)
-    for extra in (args.held_out_json, args.speed_json):
+    for extra in (*args.held_out_json, args.speed_json, args.motorcycle_json):
         if extra is not None and not extra.is_file():
             print(f"error: no file {extra}", file=sys.stderr)
             return 2
+    labels = {}
+    for item in args.label:
+        model, sep, text = item.partition("=")
+        if not sep or not model or not text:
+            print(f"error: --label takes MODEL=TEXT, got {item!r}", file=sys.stderr)
+            return 2
+        labels[model.rstrip("/")] = text
+    if args.motorcycle_candidates is not None and args.motorcycle_candidates < 1:
+        print("error: --motorcycle-candidates must be >= 1 (this model is one)", file=sys.stderr)
+        return 2
+    selection = args.selection
+    if selection is not None and Path(selection).is_file():
+        selection = Path(selection).read_text().strip()
     missing = [f for f in FILES + ("logs/train_log.jsonl",) if not (args.run / f).is_file()]
     if missing:
         print(f"error: {args.run} lacks {', '.join(missing)} (not a finished scripts/train.py run)", file=sys.stderr)
@@ -150,14 +218,16 @@ def main(argv=None) -> int:
     results = json.loads((out / "eval_results.json").read_text())
     results["accumulated_train_seconds"] = round(total, 2)
     (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")
-    sections = [training_section(args.run, args.command),
+    sections = [training_section(args.run, args.command, args.provenance),
                 f"Training accumulated: {total / 3600:.2f} h of optimiser steps on 2 CPU cores ({own / 3600:.2f} h in this run, "
                 f"the rest in the runs it was fine-tuned from).\n"]
-    if args.held_out_json is not None:
-        sections.append(held_out_section(json.loads(args.held_out_json.read_text())))
-    sections.append(motorcycle_section(report))
+    for i, path in enumerate(args.held_out_json):
+        sections.append(held_out_section(json.loads(path.read_text()), labels, first=i == 0))
+    if selection:
+        sections.append(selection.rstrip() + "\n")
+    sections.append(motorcycle_section(report, args.motorcycle_candidates))
     if args.speed_json is not None:
-        sections.append(speed_section(json.loads(args.speed_json.read_text())))
+        sections.append(speed_section(json.loads(args.speed_json.read_text()), labels))
     card = (out / "README.md").read_text()
     (out / "README.md").write_text(card.rstrip() + "\n\n" + "\n".join(sections))
     (out / "motorcycle.json").write_text(json.dumps(report, indent=2) + "\n")

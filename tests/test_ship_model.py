@@ -77,3 +77,50 @@ def test_ship_without_an_ancestor_counts_only_the_run_and_rejects_missing_report
     rc = ship.main([str(run), "--motorcycle-json", str(reports["motorcycle"]), "--speed-json", str(tmp_path / "none.json"),
                     "--dest", str(tmp_path / "pretrained")])
     assert rc == 2 and "no file" in capsys.readouterr().err
+
+
+def test_ship_writes_every_held_out_set_labels_selection_and_the_motorcycle_options(ship, tmp_path, capsys):
+    run = _fake_run(tmp_path, None, 600.0)
+    reports = _reports(tmp_path)
+    second = json.loads(reports["held_out"].read_text())
+    second.update(recipe="configs/cpu_recipe_gwcnet-g.yaml", train_pairs=1000, mask_max=96.0, high_from=86.4)
+    second["rows"] = [dict(second["rows"][0], model="outputs/run/")]
+    (tmp_path / "held_out_96.json").write_text(json.dumps(second))
+    motorcycle = json.loads(reports["motorcycle"].read_text())
+    motorcycle.update(repeats=2, scale=1.0, threads=2)
+    reports["motorcycle"].write_text(json.dumps(motorcycle))
+    (tmp_path / "selection.md").write_text("Chosen on both held-out sets: it wins five of the six overall numbers.\n")
+    dest = tmp_path / "pretrained"
+    rc = ship.main([str(run), "--motorcycle-json", str(reports["motorcycle"]), "--held-out-json", str(reports["held_out"]),
+                    "--held-out-json", str(tmp_path / "held_out_96.json"), "--label", "outputs/run=this model",
+                    "--label", "new=the candidate", "--speed-json", str(reports["speed"]),
+                    "--provenance", "Started from the model shipped before.", "--selection", str(tmp_path / "selection.md"),
+                    "--motorcycle-candidates", "3", "--dest", str(dest), "--name", "m"])
+    assert rc == 0, capsys.readouterr().err
+    card = (dest / "m" / "README.md").read_text()
+    assert card.count("## Held-out synthetic pairs by range") == 1
+    assert "`python benchmarks/held_out_by_range.py --recipe configs/cpu_recipe-192_gwcnet-g.yaml --mask-max 192`" in card
+    assert "`python benchmarks/held_out_by_range.py --recipe configs/cpu_recipe_gwcnet-g.yaml --train-pairs 1000 --mask-max 96`" in card
+    assert "| this model | 192 | 3.00 |" in card and "| the candidate | 192 | 3.00 |" in card  # both sets, relabelled
+    assert "| the candidate | 192 | 15.00 | 1.50 | 2.00 |" in card  # the speed table too
+    assert "Started from the model shipped before." in card
+    assert "it wins five of the six overall numbers" in card
+    assert "`python benchmarks/middlebury_motorcycle.py --repeats 2 --untuned-sgbm`" in card and "--bf16" not in card
+    assert "3 candidate models of this recipe's line (this one included) have been scored on it" in card
+    # the sections come in the reading order: training, held-out sets, selection, Motorcycle, speed
+    order = [card.index(t) for t in ("## How this model was made", "--mask-max 192", "--mask-max 96", "five of the six",
+                                     "## Middlebury Motorcycle", "## Inference time")]
+    assert order == sorted(order)
+
+
+@pytest.mark.parametrize("extra, message", [(["--label", "no-equals-sign"], "--label takes MODEL=TEXT"),
+                                            (["--motorcycle-candidates", "0"], "--motorcycle-candidates must be >= 1"),
+                                            (["--held-out-json", "missing.json"], "no file")])
+def test_ship_rejects_bad_options_with_one_error_line(ship, tmp_path, capsys, extra, message):
+    run = _fake_run(tmp_path, None, 600.0)
+    reports = _reports(tmp_path)
+    dest = tmp_path / "pretrained"
+    rc = ship.main([str(run), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
+    assert not dest.exists()  # nothing written before the options are checked
