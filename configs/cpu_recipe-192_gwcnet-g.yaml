@@ -23,6 +23,9 @@
 #  - disparity_weight 0.01 since the fifth run: from the fourth run's model, a fresh 800-step schedule with the
 #    weight raised from 0.004 gave 96 px set 5.02 px / 22.05 % bad-2, 192 px set 18.72 px / 45.43 %; it is the
 #    shipped model, so the next rerun starts from it;
+#  - 0.02 was tried in the sixth run (from the fifth run's model, same schedule): better on five of the six overall
+#    held-out numbers (96 px set 4.79 px / 20.25 % bad-2) but worse on the 192 px set's EPE (18.93 against 18.72 px,
+#    from its low band), so not shipped and the recipe stays at 0.01;
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
