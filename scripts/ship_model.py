@@ -119,15 +119,22 @@ def speed_section(report: dict, labels: Optional[dict[str, str]] = None) -> str:
     return "\n".join(lines + [""])
 
 
+def motorcycle_defaults() -> dict:
+    """``benchmarks/middlebury_motorcycle.py``'s own option defaults (read from its parser, not repeated here)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("middlebury_motorcycle", REPO / "benchmarks" / "middlebury_motorcycle.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return vars(module.parse_args([]))
+
+
 def motorcycle_options(report: dict) -> str:
-    """The ``middlebury_motorcycle.py`` options that shaped ``report`` (paths such as --model and --json left out)."""
-    options = []
-    if report.get("scale", 1.0) != 1.0:
-        options.append(f"--scale {report['scale']:g}")
-    if report.get("threads", 2) != 2:
-        options.append(f"--threads {report['threads']}")
-    if report.get("repeats", 1) != 1:
-        options.append(f"--repeats {report['repeats']}")
+    """The ``middlebury_motorcycle.py`` options that shaped ``report``: those that differ from the benchmark's
+    defaults, and the flags its extra rows imply (paths such as --model and --json left out)."""
+    defaults = motorcycle_defaults()
+    options = [f"--{name} {report[name]:g}" for name in ("scale", "threads", "repeats")
+               if report.get(name, defaults[name]) != defaults[name]]
     if "ours-bf16" in report["methods"]:
         options.append("--bf16")
     if "sgbm-untuned" in report["methods"]:

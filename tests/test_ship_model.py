@@ -124,3 +124,13 @@ def test_ship_rejects_bad_options_with_one_error_line(ship, tmp_path, capsys, ex
     err = capsys.readouterr().err
     assert rc == 2 and message in err and len(err.strip().splitlines()) == 1
     assert not dest.exists()  # nothing written before the options are checked
+
+
+def test_the_motorcycle_header_quotes_only_options_that_differ_from_the_benchmarks_defaults(ship):
+    defaults = ship.motorcycle_defaults()
+    base = {"scale": defaults["scale"], "threads": defaults["threads"], "repeats": defaults["repeats"], "methods": {"ours": {}}}
+    assert ship.motorcycle_options(base) == "python benchmarks/middlebury_motorcycle.py"
+    changed = dict(base, scale=0.5, threads=defaults["threads"] + 1, repeats=3,
+                   methods={"ours": {}, "ours-bf16": {}, "sgbm-untuned": {}})
+    assert ship.motorcycle_options(changed) == (f"python benchmarks/middlebury_motorcycle.py --scale 0.5 --threads "
+                                                f"{defaults['threads'] + 1} --repeats 3 --bf16 --untuned-sgbm")
