@@ -18,7 +18,8 @@ text or a file) says how the checkpoint was chosen on the held-out sets, and ``-
 many candidates have been scored on Motorcycle, which the card must state. The Motorcycle section quotes the
 benchmark's options as its JSON records them (repeats, scale, threads, bf16, untuned SGBM).
 ``eval_results.json`` gains ``accumulated_train_seconds``: this run's training time plus that of the
-model it started from (``init_from``, read from that model's ``eval_results.json``), so the hours add up
+models it started from (``init_from``, followed through exported checkpoints to the first model that
+records its own accumulated total), so the hours add up
 across the sessions that fine-tune the shipped model in turn. The directory must stay under 30 MB (checked).
 """
 
@@ -64,19 +65,35 @@ def training_section(run: Path, command: str, provenance: Optional[str] = None) 
     return "\n".join(lines + [""])
 
 
+def _ancestor_seconds(model: Path, seen: frozenset = frozenset()) -> float:
+    """Training seconds in ``model`` (a run folder or an exported / shipped model with an ``eval_results.json``):
+    its ``accumulated_train_seconds`` where it records one; else its own ``train_seconds`` plus, followed
+    through its ``training_config.json``'s ``init_from``, those of the model it started from (an exported
+    checkpoint records only its own run's time). 0 where nothing is recorded."""
+    results = model / "eval_results.json"
+    if not results.is_file() or model.resolve() in seen:
+        return 0.0
+    r = json.loads(results.read_text())
+    if r.get("accumulated_train_seconds") is not None:
+        return float(r["accumulated_train_seconds"])
+    return float(r.get("train_seconds") or 0.0) + _init_seconds(model, seen | {model.resolve()})
+
+
+def _init_seconds(model: Path, seen: frozenset = frozenset()) -> float:
+    """Training seconds of the model ``model``'s run started from (its ``init_from``), 0 without one."""
+    cfg = model / "training_config.json"
+    init = json.loads(cfg.read_text()).get("init_from") if cfg.is_file() else None
+    if not init:
+        return 0.0
+    src = Path(init) if Path(init).is_absolute() else REPO / init
+    return _ancestor_seconds(src, seen)
+
+
 def accumulated_seconds(run: Path) -> tuple[float, float]:
     """``(this run's training seconds, the same plus every ancestor's)``: the ancestors are followed through
-    ``training_config.json``'s ``init_from`` while it names a directory with an ``eval_results.json``."""
+    ``training_config.json``'s ``init_from`` until one records ``accumulated_train_seconds``."""
     own = float(json.loads((run / "eval_results.json").read_text()).get("train_seconds") or 0.0)
-    init = json.loads((run / "training_config.json").read_text()).get("init_from")
-    before = 0.0
-    if init:
-        src = Path(init) if Path(init).is_absolute() else REPO / init
-        results = src / "eval_results.json"
-        if results.is_file():
-            r = json.loads(results.read_text())
-            before = float(r.get("accumulated_train_seconds", r.get("train_seconds") or 0.0))
-    return own, own + before
+    return own, own + _init_seconds(run, frozenset({run.resolve()}))
 
 
 def _label(model: str, labels: dict[str, str]) -> str:

@@ -70,6 +70,24 @@ def test_ship_adds_the_sections_and_accumulates_the_hours_of_the_starting_model(
     assert "## Inference time and memory" in card and "| new | 192 | 15.00 | 1.50 | 2.00 |" in card
 
 
+def test_hours_follow_init_from_through_an_exported_checkpoint_to_the_shipped_total(ship, tmp_path):
+    # shipped model (records its total) -> an exported checkpoint of a later run (own time only) -> this run
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    (shipped / "eval_results.json").write_text(json.dumps({"train_seconds": 1000.0, "accumulated_train_seconds": 5000.0}))
+    exported = tmp_path / "exported"
+    exported.mkdir()
+    (exported / "eval_results.json").write_text(json.dumps({"train_seconds": 700.0}))
+    (exported / "training_config.json").write_text(json.dumps({"init_from": str(shipped)}))
+    run = _fake_run(tmp_path, str(exported), 300.0)
+    assert ship.accumulated_seconds(run) == (300.0, pytest.approx(300.0 + 700.0 + 5000.0))
+    # an exported checkpoint whose start is gone counts its own time only; a cycle does not loop
+    (exported / "training_config.json").write_text(json.dumps({"init_from": str(tmp_path / "gone")}))
+    assert ship.accumulated_seconds(run)[1] == pytest.approx(1000.0)
+    (exported / "training_config.json").write_text(json.dumps({"init_from": str(run)}))
+    assert ship.accumulated_seconds(run)[1] == pytest.approx(1000.0)
+
+
 def test_ship_without_an_ancestor_counts_only_the_run_and_rejects_missing_reports(ship, tmp_path, capsys):
     run = _fake_run(tmp_path, None, 900.0)
     reports = _reports(tmp_path)
