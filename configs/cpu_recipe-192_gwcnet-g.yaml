@@ -26,6 +26,8 @@
 #  - 0.02 was tried in the sixth run (from the fifth run's model, same schedule): better on five of the six overall
 #    held-out numbers (96 px set 4.79 px / 20.25 % bad-2) but worse on the 192 px set's EPE (18.93 against 18.72 px,
 #    from its low band), so not shipped and the recipe stays at 0.01;
+#  - the seventh run restarted the sixth run's step 600 on a fresh 600-step schedule: the best 96 px set so far
+#    (4.41 px / 20.20 % bad-2) but 19.49 px on the 192 px set, so not shipped either (docs/learning_curves.md);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
