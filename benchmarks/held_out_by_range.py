@@ -10,6 +10,11 @@ if it is not there yet). Every model is scored on the same pixels: ground truth 
 and the pixels are split into ``low`` (gt < 10 px), ``high`` (the top ``--top-fraction`` of the set's
 range ``[0, synthetic_max_disp]``, e.g. gt >= 171 px for 190 px and 10 %) and ``mid`` (the rest).
 Checkpoints and settings are chosen on this set, never on a real pair.
+
+``--test-pairs N`` scores N held-out pairs instead of the recipe's (held-out pair ``i`` is seeded by its index
+alone, so the recipe's own pairs come first): with 16 pairs a mean EPE can rest on two of them. With several
+models, the benchmark also prints on how many pairs each scores a lower EPE than the first model, and the
+JSON holds every model's per-pair EPE.
 """
 
 from __future__ import annotations
@@ -37,7 +42,8 @@ def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fracti
     result = evaluate(StereoPredictor(model, dtype=torch.float32), dataset, dataset_name="synthetic",
                       max_disp=mask_max, scorers=[ranges], progress=True)
     return {"model": model_dir, "max_disp": model.config.max_disp, "all": result["summary"]["all"],
-            "by_range": result["by_range"]["all"], "seconds": result["seconds"]}
+            "by_range": result["by_range"]["all"], "seconds": result["seconds"],
+            "per_pair_epe": [(image.get("all") or {}).get("epe") for image in result["per_image"]]}
 
 
 def format_rows(rows: list[dict]) -> str:
@@ -52,6 +58,21 @@ def format_rows(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def format_pair_wins(rows: list[dict]) -> str:
+    """Against the first model, how many pairs each other model scores a lower EPE on, and the largest per-pair
+    EPE change either way: a set's mean EPE can rest on one or two pairs."""
+    first = rows[0]["per_pair_epe"]
+    lines = [f"per pair, against {rows[0]['model']} (EPE, px):"]
+    for r in rows[1:]:
+        diff = [b - a for a, b in zip(first, r["per_pair_epe"]) if a is not None and b is not None]
+        if not diff:
+            lines.append(f"  {r['model']}: no pair with ground truth in both")
+            continue
+        lines.append(f"  {r['model']}: lower on {sum(d < 0 for d in diff)} of {len(diff)} pairs; "
+                     f"largest gain {-min(diff):.2f}, largest loss {max(diff):.2f}")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--recipe", required=True, type=Path, help="training recipe (YAML) whose held-out split is scored")
@@ -61,6 +82,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--train-pairs", type=int, default=None,
                    help="generate the set with this many training pairs instead of the recipe's (the held-out pairs do "
                         "not depend on it: a quick way to the held-out split of a recipe whose set is not on disk)")
+    p.add_argument("--test-pairs", type=int, default=None,
+                   help="score this many held-out pairs instead of the recipe's synthetic_test_pairs (generated once "
+                        "into their own cache folder; pair i is the same in every size, so the recipe's pairs come first; "
+                        "without --train-pairs, the set is generated with 1 training pair, which this benchmark never reads)")
     p.add_argument("--max-pairs", type=int, default=None, help="only the first N held-out pairs (a quick check)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
@@ -75,8 +100,12 @@ def main(argv: list[str] | None = None) -> None:
 
     from sg_stereo.training.held_out import recipe_held_out_set
 
+    if args.test_pairs is not None and args.train_pairs is None:
+        args.train_pairs = 1  # the training split is never read here: do not generate the recipe's thousand pairs
+
     try:
-        cfg, root, dataset = recipe_held_out_set(args.recipe, args.train_pairs, max_disp=args.mask_max)
+        cfg, root, dataset = recipe_held_out_set(args.recipe, args.train_pairs, max_disp=args.mask_max,
+                                                 test_pairs=args.test_pairs)
     except ValueError as error:
         p.error(str(error))
     if args.max_pairs is not None:
@@ -88,8 +117,11 @@ def main(argv: list[str] | None = None) -> None:
           f"low: gt < 10 px, high: gt >= {high:g} px (top {args.top_fraction:.0%} of 0-{range_max:g}), float32, "
           f"{args.threads} threads")
     print(format_rows(rows))
+    if len(rows) > 1:
+        print(format_pair_wins(rows))
     if args.json:
-        args.json.write_text(json.dumps({"recipe": str(args.recipe), "train_pairs": args.train_pairs, "pairs": len(dataset),
+        args.json.write_text(json.dumps({"recipe": str(args.recipe), "train_pairs": args.train_pairs,
+                                         "test_pairs": args.test_pairs, "pairs": len(dataset),
                                          "mask_max": args.mask_max, "high_from": high, "rows": rows}, indent=2))
 
 

@@ -108,6 +108,8 @@ def held_out_section(report: dict, labels: Optional[dict[str, str]] = None, firs
     options = f"--recipe {report['recipe']}"
     if report.get("train_pairs") is not None:
         options += f" --train-pairs {report['train_pairs']}"
+    if report.get("test_pairs") is not None:
+        options += f" --test-pairs {report['test_pairs']}"
     options += f" --mask-max {report['mask_max']:g}"
     lines = (["## Held-out synthetic pairs by range", ""] if first else []) + [
         f"`python benchmarks/held_out_by_range.py {options}`: {report['pairs']} held-out pairs of the "

@@ -93,6 +93,11 @@ def test_recipe_held_out_set_is_the_recipes_test_split(tmp_path, monkeypatch):
     _, root_more, more = recipe_held_out_set(recipe, train_pairs=6)
     assert root_more != root and len(more) == 2  # another training count, the same held-out pairs
     assert all(torch.equal(torch.as_tensor(a["left"]), torch.as_tensor(b["left"])) for a, b in zip(dataset, more))
+    _, root_wide, wide = recipe_held_out_set(recipe, test_pairs=3)  # a larger held-out set starts with the recipe's
+    assert root_wide != root and len(wide) == 3
+    assert all(torch.equal(torch.as_tensor(a["left"]), torch.as_tensor(wide[i]["left"])) for i, a in enumerate(dataset))
+    with pytest.raises(ValueError, match="test_pairs must be at least 1"):
+        recipe_held_out_set(recipe, test_pairs=0)
 
     other = tmp_path / "kitti.yaml"
     other.write_text("backbone: msnet2d\ndataset: kitti2015\ndata_root: nowhere\n")

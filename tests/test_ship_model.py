@@ -152,3 +152,12 @@ def test_the_motorcycle_header_quotes_only_options_that_differ_from_the_benchmar
                    methods={"ours": {}, "ours-bf16": {}, "sgbm-untuned": {}})
     assert ship.motorcycle_options(changed) == (f"python benchmarks/middlebury_motorcycle.py --scale 0.5 --threads "
                                                 f"{defaults['threads'] + 1} --repeats 3 --bf16 --untuned-sgbm")
+
+
+def test_held_out_section_quotes_a_larger_held_out_set(ship):
+    bins = {k: {"pixels": 10, "epe": 1.0, "bad2": 5.0} for k in ("low", "mid", "high")}
+    report = {"recipe": "configs/cpu_recipe-192_gwcnet-g.yaml", "train_pairs": None, "test_pairs": 64, "pairs": 64,
+              "mask_max": 192.0, "high_from": 171.0,
+              "rows": [{"model": "m", "max_disp": 192, "all": _metrics(3.0), "by_range": bins}]}
+    text = ship.held_out_section(report)
+    assert "held_out_by_range.py --recipe configs/cpu_recipe-192_gwcnet-g.yaml --test-pairs 64 --mask-max 192`: 64 held-out" in text

@@ -29,19 +29,25 @@ def held_out_set(cfg: TrainingConfig, split: str, model_max_disp: float):
 
 
 def recipe_held_out_set(recipe: str | os.PathLike, train_pairs: Optional[int] = None,
-                        max_disp: Optional[float] = None):
+                        max_disp: Optional[float] = None, test_pairs: Optional[int] = None):
     """``(cfg, root, dataset)``: the synthetic held-out split of a training recipe (YAML), its finalpass pairs
     (uint8 images, no augmentation), generated into the recipe's cache folder first if it is not there.
 
     ``train_pairs`` generates the set with that many training pairs instead of the recipe's (the held-out
-    pairs do not depend on it); ``max_disp`` is the evaluation mask's bound (``0 < gt < max_disp``).
+    pairs do not depend on it); ``test_pairs`` generates that many held-out pairs instead of the recipe's
+    ``synthetic_test_pairs`` (held-out pair ``i`` is seeded by its index alone, so a larger set begins with the
+    recipe's own pairs); ``max_disp`` is the evaluation mask's bound (``0 < gt < max_disp``).
 
     Raises:
-        ValueError: the recipe does not train on a generated synthetic set.
+        ValueError: the recipe does not train on a generated synthetic set, or ``test_pairs`` < 1.
     """
     from .data import ensure_synthetic
 
     overrides = {} if train_pairs is None else {"synthetic_pairs": train_pairs}
+    if test_pairs is not None:
+        if test_pairs < 1:
+            raise ValueError(f"test_pairs must be at least 1, got {test_pairs}")
+        overrides["synthetic_test_pairs"] = test_pairs
     cfg = TrainingConfig.from_yaml(recipe, **overrides)
     if not cfg.dataset_spec.generated:
         raise ValueError(f"{recipe} does not train on a generated synthetic set")

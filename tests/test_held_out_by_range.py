@@ -1,0 +1,58 @@
+"""benchmarks/held_out_by_range.py end to end on a tiny generated recipe with two seeded models: the rows by
+range, the per-pair EPE in the JSON (their mean is the overall EPE), ``--test-pairs`` and the per-pair count of
+wins it prints."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from helpers import load_module
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def load():
+    return load_module(REPO / "benchmarks" / "held_out_by_range.py", "held_out_by_range")
+
+
+def test_held_out_by_range_scores_a_larger_held_out_set_and_counts_pair_wins(tmp_path, monkeypatch, capsys):
+    from sg_stereo import SGConfig, SGStereoModel
+
+    ho = load()
+    monkeypatch.chdir(tmp_path)
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("backbone: msnet2d\nmax_disp: 32\ndataset: synthetic\nsynthetic_pairs: 2\nsynthetic_test_pairs: 2\n"
+                      "synthetic_size: [64, 128]\nsynthetic_max_disp: 24\nsynthetic_seed: 4\n")
+    models = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        models.append(str(tmp_path / f"model{seed}"))
+        SGStereoModel(SGConfig(backbone="msnet2d", max_disp=32)).save_pretrained(models[-1])
+    out = tmp_path / "ho.json"
+    ho.main(["--recipe", str(recipe), "--models", *models, "--mask-max", "32", "--test-pairs", "3",
+             "--threads", str(torch.get_num_threads()), "--json", str(out)])  # keep the suite's thread count
+    report = json.loads(out.read_text())
+    assert report["pairs"] == 3 and report["test_pairs"] == 3
+    assert report["train_pairs"] == 1  # --test-pairs alone does not generate the recipe's training split
+    for row in report["rows"]:
+        assert len(row["per_pair_epe"]) == 3
+        assert sum(row["per_pair_epe"]) / 3 == pytest.approx(row["all"]["epe"], rel=1e-6)
+    a, b = (r["per_pair_epe"] for r in report["rows"])
+    wins = sum(y < x for x, y in zip(a, b))
+    printed = capsys.readouterr().out
+    assert "3 held-out pairs" in printed
+    assert f"{models[1]}: lower on {wins} of 3 pairs" in printed
+    assert f"largest loss {max(y - x for x, y in zip(a, b)):.2f}" in printed
+
+
+def test_pair_wins_skip_pairs_without_ground_truth():
+    ho = load()
+    rows = [{"model": "a", "per_pair_epe": [1.0, None, 3.0]}, {"model": "b", "per_pair_epe": [0.5, 2.0, 4.0]},
+            {"model": "c", "per_pair_epe": [None, None, None]}]
+    text = ho.format_pair_wins(rows)
+    assert "b: lower on 1 of 2 pairs; largest gain 0.50, largest loss 1.00" in text
+    assert "c: no pair with ground truth in both" in text
