@@ -21,6 +21,11 @@ benchmark's options as its JSON records them (repeats, scale, threads, bf16, unt
 models it started from (``init_from``, followed through exported checkpoints to the first model that
 records its own accumulated total), so the hours add up
 across the sessions that fine-tune the shipped model in turn. The directory must stay under 30 MB (checked).
+
+The shipped copy names its start (``init_from`` in ``training_config.json`` and in the card) without a machine
+path: a start inside the repository, or inside the folder above ``--dest``, is written relative to it
+(``pretrained/sg-stereo-synthetic``); any other absolute path (an exported checkpoint kept outside git) must be
+named with ``--init-label TEXT`` (e.g. "the seventh 192 px run, step 600"), or nothing is shipped.
 """
 
 from __future__ import annotations
@@ -193,6 +198,24 @@ def motorcycle_section(report: dict, candidates: Optional[int] = None) -> str:
     return "\n".join(text)
 
 
+def portable_init(init_from: Optional[str], dest: Path, label: Optional[str] = None) -> Optional[str]:
+    """How the shipped copy names the model its run started from: ``label`` if given; a relative path or a Hub
+    id as it is; an absolute path inside the repository or inside the folder above ``dest``, relative to that
+    folder. Raises ``ValueError`` for any other absolute path (a machine path the card must not carry)."""
+    if label:
+        return label
+    if not init_from or not Path(init_from).is_absolute():
+        return init_from
+    path = Path(init_from).resolve()
+    for root in (REPO, dest.resolve().parent):
+        try:
+            return path.relative_to(root.resolve()).as_posix()
+        except ValueError:
+            continue
+    raise ValueError(f"the run started from {init_from}, outside the repository: name that start with --init-label TEXT "
+                     "(the shipped card and training_config.json must not carry a machine path)")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="the output_dir of a scripts/train.py run")
@@ -211,6 +234,9 @@ def main(argv=None) -> int:
     p.add_argument("--motorcycle-candidates", type=int, default=None,
                    help="how many candidate models of this line have been scored on Motorcycle (stated in the card)")
     p.add_argument("--speed-json", type=Path, default=None, help="benchmarks/default_model_speed.py --json output")
+    p.add_argument("--init-label", default=None,
+                   help="how the card names the model the run started from, in place of its init_from path (needed "
+                        "when that path lies outside the repository)")
     args = p.parse_args(argv)
     for extra in (*args.held_out_json, args.speed_json, args.motorcycle_json):
         if extra is not None and not extra.is_file():
@@ -233,6 +259,13 @@ def main(argv=None) -> int:
     if missing:
         print(f"error: {args.run} lacks {', '.join(missing)} (not a finished scripts/train.py run)", file=sys.stderr)
         return 2
+    training = json.loads((args.run / "training_config.json").read_text())
+    init_from = training.get("init_from")
+    try:
+        init_name = portable_init(init_from, args.dest, args.init_label)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     report = json.loads(args.motorcycle_json.read_text())
     own, total = accumulated_seconds(args.run)  # before the old copy (often the run's init_from) is replaced
     out = args.dest / args.name
@@ -241,6 +274,10 @@ def main(argv=None) -> int:
     out.mkdir(parents=True)
     for f in FILES:
         shutil.copy2(args.run / f, out / f)
+    if init_from and init_name != init_from:
+        training["init_from"] = init_name
+        (out / "training_config.json").write_text(json.dumps(training, indent=2) + "\n")
+        (out / "README.md").write_text((out / "README.md").read_text().replace(init_from, init_name))
     results = json.loads((out / "eval_results.json").read_text())
     results["accumulated_train_seconds"] = round(total, 2)
     (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")

@@ -161,3 +161,31 @@ def test_held_out_section_quotes_a_larger_held_out_set(ship):
               "rows": [{"model": "m", "max_disp": 192, "all": _metrics(3.0), "by_range": bins}]}
     text = ship.held_out_section(report)
     assert "held_out_by_range.py --recipe configs/cpu_recipe-192_gwcnet-g.yaml --test-pairs 64 --mask-max 192`: 64 held-out" in text
+
+
+def test_the_shipped_copy_names_its_start_without_a_machine_path(ship, tmp_path, capsys):
+    outside = tmp_path / "elsewhere" / "run7_step600"  # an exported checkpoint kept outside the repository
+    outside.mkdir(parents=True)
+    (outside / "eval_results.json").write_text(json.dumps({"train_seconds": 100.0}))
+    run = _fake_run(tmp_path / "a", str(outside), 600.0)
+    (run / "README.md").write_text(f"# a card\n\n| initialisation | {outside} |\n\n    init_from: {outside}\n")
+    reports = _reports(tmp_path)
+    dest = tmp_path / "repo" / "pretrained"
+    args = [str(run), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "m"]
+    assert ship.main(args) == 2
+    err = capsys.readouterr().err
+    assert "--init-label" in err and str(outside) in err and len(err.strip().splitlines()) == 1
+    assert not dest.exists()  # nothing shipped
+    assert ship.main(args + ["--init-label", "the seventh run, step 600"]) == 0
+    shipped = dest / "m"
+    assert json.loads((shipped / "training_config.json").read_text())["init_from"] == "the seventh run, step 600"
+    card = (shipped / "README.md").read_text()
+    assert str(outside) not in card and card.count("the seventh run, step 600") == 2
+    assert json.loads((shipped / "eval_results.json").read_text())["accumulated_train_seconds"] == pytest.approx(700.0)
+    # a start under the folder above --dest (the repository) is written relative to it, without a label
+    inside = tmp_path / "repo" / "pretrained" / "m"
+    run_b = _fake_run(tmp_path / "b", str(inside), 50.0)
+    assert ship.main([str(run_b), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "m"]) == 0
+    assert json.loads((shipped / "training_config.json").read_text())["init_from"] == "pretrained/m"
+    assert ship.portable_init("pretrained/sg-stereo-synthetic", dest) == "pretrained/sg-stereo-synthetic"
+    assert ship.portable_init(None, dest) is None
