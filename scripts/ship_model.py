@@ -25,12 +25,14 @@ across the sessions that fine-tune the shipped model in turn. The directory must
 The shipped copy names its start (``init_from`` in ``training_config.json`` and in the card) without a machine
 path: a start inside the repository, or inside the folder above ``--dest``, is written relative to it
 (``pretrained/sg-stereo-synthetic``); any other absolute path (an exported checkpoint kept outside git) must be
-named with ``--init-label TEXT`` (e.g. "the seventh 192 px run, step 600"), or nothing is shipped.
+named with ``--init-label TEXT`` (e.g. "the seventh 192 px run, step 600"), or nothing is shipped. The copied
+``motorcycle.json`` names the shipped folder (``pretrained/<name>``) as its model, not the run folder it scored.
 """
 
 from __future__ import annotations
 
 import argparse
+import filecmp
 import json
 import shutil
 import sys
@@ -99,6 +101,18 @@ def accumulated_seconds(run: Path) -> tuple[float, float]:
     ``training_config.json``'s ``init_from`` until one records ``accumulated_train_seconds``."""
     own = float(json.loads((run / "eval_results.json").read_text()).get("train_seconds") or 0.0)
     return own, own + _init_seconds(run, frozenset({run.resolve()}))
+
+
+def _reshipped_total(run: Path, out: Path) -> Optional[float]:
+    """The accumulated seconds that ``out`` (the shipped folder) records when it already holds ``run``'s weights
+    (the same run shipped again, e.g. with a corrected card), else ``None``. Without this, the run's own time would
+    be counted twice: its ``init_from`` chain leads back to that very folder."""
+    weights, shipped = run / "model.safetensors", out / "model.safetensors"
+    results = out / "eval_results.json"
+    if not (shipped.is_file() and results.is_file() and filecmp.cmp(weights, shipped, shallow=False)):
+        return None
+    total = json.loads(results.read_text()).get("accumulated_train_seconds")
+    return None if total is None else float(total)
 
 
 def _label(model: str, labels: dict[str, str]) -> str:
@@ -267,8 +281,10 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     report = json.loads(args.motorcycle_json.read_text())
-    own, total = accumulated_seconds(args.run)  # before the old copy (often the run's init_from) is replaced
     out = args.dest / args.name
+    own, total = accumulated_seconds(args.run)  # before the old copy (often the run's init_from) is replaced
+    if _reshipped_total(args.run, out) is not None:  # shipping the same weights again: the copy already has the total
+        total = _reshipped_total(args.run, out)
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
@@ -293,7 +309,9 @@ def main(argv=None) -> int:
         sections.append(speed_section(json.loads(args.speed_json.read_text()), labels))
     card = (out / "README.md").read_text()
     (out / "README.md").write_text(card.rstrip() + "\n\n" + "\n".join(sections))
-    (out / "motorcycle.json").write_text(json.dumps(report, indent=2) + "\n")
+    # the benchmark ran on the run's folder; the copy says where the scored weights now live
+    shipped_report = dict(report, model=portable_init(str(out.resolve()), args.dest)) if "model" in report else report
+    (out / "motorcycle.json").write_text(json.dumps(shipped_report, indent=2) + "\n")
     size = sum(f.stat().st_size for f in out.iterdir())
     if size > LIMIT_BYTES:
         print(f"error: {out} holds {size / 2**20:.1f} MB, over the 30 MB limit", file=sys.stderr)

@@ -65,6 +65,10 @@ def test_ship_adds_the_sections_and_accumulates_the_hours_of_the_starting_model(
     assert results["accumulated_train_seconds"] == pytest.approx(7200.0 + 1800.0)
     card = (dest / "m" / "README.md").read_text()
     assert "Training accumulated: 2.50 h" in card and "0.50 h in this run" in card
+    # shipping the same run again (a corrected card) keeps the total instead of counting the run twice
+    assert ship.main([str(run), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "m"]) == 0
+    assert json.loads((dest / "m" / "eval_results.json").read_text())["accumulated_train_seconds"] == pytest.approx(9000.0)
+    assert "Training accumulated: 2.50 h" in (dest / "m" / "README.md").read_text()
     assert "## Held-out synthetic pairs by range" in card and "| new | 192 | 3.00 | 20.00 | 12.00 | 1.00 / 5.0 | 2.00 / 10.0 | 3.00 / 15.0 |" in card
     assert "one setting for all pairs" in card and "tuned on this pair" in card
     assert "## Inference time and memory" in card and "| new | 192 | 15.00 | 1.50 | 2.00 |" in card
@@ -182,6 +186,10 @@ def test_the_shipped_copy_names_its_start_without_a_machine_path(ship, tmp_path,
     card = (shipped / "README.md").read_text()
     assert str(outside) not in card and card.count("the seventh run, step 600") == 2
     assert json.loads((shipped / "eval_results.json").read_text())["accumulated_train_seconds"] == pytest.approx(700.0)
+    motorcycle = json.loads(reports["motorcycle"].read_text())
+    reports["motorcycle"].write_text(json.dumps(dict(motorcycle, model=str(run))))
+    assert ship.main(args + ["--init-label", "the seventh run, step 600"]) == 0
+    assert json.loads((shipped / "motorcycle.json").read_text())["model"] == "pretrained/m"  # not the run folder
     # a start under the folder above --dest (the repository) is written relative to it, without a label
     inside = tmp_path / "repo" / "pretrained" / "m"
     run_b = _fake_run(tmp_path / "b", str(inside), 50.0)
