@@ -28,6 +28,9 @@
 #    from its low band), so not shipped and the recipe stays at 0.01;
 #  - the seventh run restarted the sixth run's step 600 on a fresh 600-step schedule: the best 96 px set so far
 #    (4.41 px / 20.20 % bad-2) but 19.49 px on the 192 px set, so not shipped either (docs/learning_curves.md);
+#  - the eighth run (from the seventh run's step 600, peak lr 5e-5, seed 8, 600 steps) is the shipped model, chosen on
+#    64 held-out pairs of this recipe (--test-pairs 64): 18.99 px / 41.79 % bad-2 against 19.54 / 43.45, 96 px set
+#    4.30 / 19.73; a rerun from it: --init-from pretrained/sg-stereo-synthetic --disparity-weight 0.02 --lr 5e-5;
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
