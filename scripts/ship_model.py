@@ -283,8 +283,9 @@ def main(argv=None) -> int:
     report = json.loads(args.motorcycle_json.read_text())
     out = args.dest / args.name
     own, total = accumulated_seconds(args.run)  # before the old copy (often the run's init_from) is replaced
-    if _reshipped_total(args.run, out) is not None:  # shipping the same weights again: the copy already has the total
-        total = _reshipped_total(args.run, out)
+    reshipped = _reshipped_total(args.run, out)  # the same weights shipped again: the copy already has the total
+    if reshipped is not None:
+        total = reshipped
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
