@@ -14,7 +14,8 @@ Checkpoints and settings are chosen on this set, never on a real pair.
 ``--test-pairs N`` scores N held-out pairs instead of the recipe's (held-out pair ``i`` is seeded by its index
 alone, so the recipe's own pairs come first): with 16 pairs a mean EPE can rest on two of them. With several
 models, the benchmark also prints on how many pairs each scores a lower EPE than the first model, and the
-JSON holds every model's per-pair EPE.
+JSON holds every model's per-pair EPE. A second table splits the same pixels into those within 4 px of a
+ground-truth depth edge and the rest (:class:`sg_stereo.scorers.EdgeScorer`): where a model's errors sit.
 """
 
 from __future__ import annotations
@@ -34,15 +35,16 @@ def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fracti
 
     from sg_stereo import SGStereoModel, StereoPredictor
     from sg_stereo.evaluation import evaluate
-    from sg_stereo.scorers import RangeScorer
+    from sg_stereo.scorers import EdgeScorer, RangeScorer
 
     torch.set_num_threads(threads)
     model = SGStereoModel.from_pretrained(model_dir)
     ranges = RangeScorer(range_max, low=10.0, high_margin=top_fraction * range_max)
     result = evaluate(StereoPredictor(model, dtype=torch.float32), dataset, dataset_name="synthetic",
-                      max_disp=mask_max, scorers=[ranges], progress=True)
+                      max_disp=mask_max, scorers=[ranges, EdgeScorer()], progress=True)
     return {"model": model_dir, "max_disp": model.config.max_disp, "all": result["summary"]["all"],
-            "by_range": result["by_range"]["all"], "seconds": result["seconds"],
+            "by_range": result["by_range"]["all"], "by_edge": result["by_edge"]["all"],
+            "by_edge_settings": result["by_edge_settings"], "seconds": result["seconds"],
             "per_pair_epe": [(image.get("all") or {}).get("epe") for image in result["per_image"]]}
 
 
@@ -55,6 +57,23 @@ def format_rows(rows: list[dict]) -> str:
         cells = [f"{b[k]['epe']:.2f} / {b[k]['bad2']:.1f}" if b[k]["pixels"] else "-" for k in ("low", "mid", "high")]
         lines.append(f"| {r['model']} | {r['max_disp']} | {a['epe']:.3f} | {a['bad2']:.2f} | {a['bad3']:.2f} | "
                      + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_edge_rows(rows: list[dict]) -> str:
+    """The same pixels split by their distance to a ground-truth depth edge (:class:`sg_stereo.scorers.EdgeScorer`)."""
+    settings = rows[0]["by_edge_settings"]
+    lines = [f"near a depth edge (within {settings['radius']} px of a jump > {settings['jump']:g} px or an occlusion) "
+             "and away from it:",
+             "| model | edge share % | edge EPE / bad-2 / bad-3 | interior EPE / bad-2 / bad-3 |", "|---|---|---|---|"]
+
+    def cell(x: dict) -> str:
+        return f"{x['epe']:.2f} / {x['bad2']:.1f} / {x['bad3']:.1f}" if x["pixels"] else "-"
+
+    for r in rows:
+        e, i = r["by_edge"]["edge"], r["by_edge"]["interior"]
+        share = "-" if e["share"] is None else f"{e['share']:.1f}"
+        lines.append(f"| {r['model']} | {share} | {cell(e)} | {cell(i)} |")
     return "\n".join(lines)
 
 
@@ -117,6 +136,7 @@ def main(argv: list[str] | None = None) -> None:
           f"low: gt < 10 px, high: gt >= {high:g} px (top {args.top_fraction:.0%} of 0-{range_max:g}), float32, "
           f"{args.threads} threads")
     print(format_rows(rows))
+    print(format_edge_rows(rows))
     if len(rows) > 1:
         print(format_pair_wins(rows))
     if args.json:

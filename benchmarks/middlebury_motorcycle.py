@@ -21,13 +21,16 @@ Metrics (:func:`sg_stereo.metrics.image_metrics`) are taken over every pixel wit
 pair has no separate occlusion mask, so there is no "non-occluded" variant): EPE (px), bad-1/2/3 (% of
 pixels with error > 1/2/3 px) and D1 (%, the KITTI rule: error > 3 px and > 5 % of the ground truth).
 Times are the median of ``--repeats`` calls after one warm-up call, with ``--threads`` threads for both
-PyTorch and OpenCV; SGBM's time includes the hole filling.
+PyTorch and OpenCV; SGBM's time includes the hole filling. A second table splits every method's errors into
+the pixels within 4 px of a ground-truth depth edge (a jump of more than 2 px between neighbours, or the
+border of a hole, which here is an occlusion) and the others (:func:`sg_stereo.metrics.edge_breakdown`),
+with the share of the method's bad-2 pixels that lie near edges; the JSON has it as ``by_edge``.
 
 ``--scale s`` resizes both images by ``s`` (area interpolation) and the ground truth by ``s`` (nearest
 neighbour, so no invalid pixel leaks into valid ones) multiplying its disparities by ``s``; SGBM's
 disparity range is scaled with it. Default 1 (the full 500x741 pair).
 
-Output: a Markdown table (one row per method) on stdout; ``--json PATH`` writes the numbers;
+Output: the Markdown tables (one row per method) on stdout; ``--json PATH`` writes the numbers;
 ``--figure PATH`` writes one PNG with five panels side by side, each half the full pair's size (370x250,
 whatever ``--scale``): left image, ground truth, ours, SGBM (the three disparity maps on one colour scale)
 and our error map ``|ours - gt|`` (black where there is no ground truth), titled with EPE and bad-3; should
@@ -52,7 +55,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from a clone without installing
     sys.path.insert(0, str(REPO))
 
-from sg_stereo.metrics import image_metrics  # noqa: E402  (after the path set-up above)
+from sg_stereo.metrics import EDGE_RADIUS, edge_breakdown, image_metrics  # noqa: E402  (after the path set-up above)
 
 METRICS = ("epe", "bad1", "bad2", "bad3", "d1")
 METRIC_HEADERS = {"epe": "EPE (px)", "bad1": "bad-1 (%)", "bad2": "bad-2 (%)", "bad3": "bad-3 (%)", "d1": "D1 (%)"}
@@ -169,6 +172,35 @@ def metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     """EPE, bad-1/2/3, D1 over the pixels with finite ground truth (:func:`sg_stereo.metrics.image_metrics`)."""
     m = image_metrics(pred, gt)
     return {k: float(m[k]) for k in METRICS}
+
+
+def edge_split(pred: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]]:
+    """EPE and bad-1/2/3 within 4 px of a ground-truth depth edge (a jump > 2 px between neighbours, or an
+    occlusion: the pair's holes) and away from it (:func:`sg_stereo.metrics.edge_breakdown`), with each
+    region's share of the pixels and of the method's bad-2 pixels."""
+    split = edge_breakdown(pred, gt)
+    bad2_total = sum(r["bad2"] * r["pixels"] for r in split.values())
+    out = {}
+    for name, r in split.items():
+        out[name] = {k: float(r[k]) for k in ("share", *METRICS)}
+        out[name]["pixels"] = int(r["pixels"])
+        out[name]["share_of_bad2"] = 100.0 * r["bad2"] * r["pixels"] / bad2_total if bad2_total else 0.0
+    return out
+
+
+def edge_table(results: dict[str, dict]) -> str:
+    """One row per method: EPE / bad-1 / bad-2 near edges and away from them, and the edges' share of bad-2."""
+    first = next(iter(results.values()))["by_edge"]
+    lines = [f"by distance to a ground-truth depth edge: near = within {EDGE_RADIUS} px ({first['edge']['share']:.1f} % "
+             f"of the pixels), interior = the rest",
+             "| method | near EPE | near bad-1 | near bad-2 | interior EPE | interior bad-1 | interior bad-2 | "
+             "bad-2 pixels near edges (%) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, r in results.items():
+        e, i = r["by_edge"]["edge"], r["by_edge"]["interior"]
+        lines.append(f"| {name} | {e['epe']:.2f} | {e['bad1']:.2f} | {e['bad2']:.2f} | {i['epe']:.2f} | {i['bad1']:.2f} | "
+                     f"{i['bad2']:.2f} | {e['share_of_bad2']:.1f} |")
+    return "\n".join(lines)
 
 
 def timed(fn, repeats: int):
@@ -391,7 +423,7 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
     preds, results = {}, {}
     result, t = timed(lambda: predictor.predict(left, right), args.repeats)
     preds["ours"] = np.asarray(result.disparity, dtype=np.float32)
-    results["ours"] = dict(metrics(preds["ours"], gt), time_s=t)
+    results["ours"] = dict(metrics(preds["ours"], gt), time_s=t, by_edge=edge_split(preds["ours"], gt))
 
     if args.bf16:  # the accuracy cost of bfloat16 on a real pair (fast only where the CPU has native bf16)
         from sg_stereo.optimization import cpu_has_native_bf16
@@ -399,24 +431,26 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
         bf16 = StereoPredictor(model, device=args.device, dtype="bfloat16")
         result, t = timed(lambda: bf16.predict(left, right), args.repeats)
         preds_bf16 = np.asarray(result.disparity, dtype=np.float32)
-        results["ours-bf16"] = dict(metrics(preds_bf16, gt), time_s=t,
+        results["ours-bf16"] = dict(metrics(preds_bf16, gt), time_s=t, by_edge=edge_split(preds_bf16, gt),
                                     max_abs_diff_to_fp32=float(np.abs(preds_bf16 - preds["ours"]).max()),
                                     mean_abs_diff_to_fp32=float(np.abs(preds_bf16 - preds["ours"]).mean()),
                                     native_bf16=bool(bf16.device.type == "cuda" or cpu_has_native_bf16()))
 
     params = sgbm_params(args.scale)
     preds["sgbm"], t = timed(lambda: run_sgbm(left, right, params), args.repeats)
-    results["sgbm"] = dict(metrics(preds["sgbm"], gt), time_s=t)
+    results["sgbm"] = dict(metrics(preds["sgbm"], gt), time_s=t, by_edge=edge_split(preds["sgbm"], gt))
     if args.untuned_sgbm:
         untuned = sgbm_params(1.0, **SGBM_UNTUNED_PARAMS)
         pred, t = timed(lambda: run_sgbm(left, right, untuned), args.repeats)
-        results["sgbm-untuned"] = dict(metrics(pred, gt), time_s=t)
+        results["sgbm-untuned"] = dict(metrics(pred, gt), time_s=t, by_edge=edge_split(pred, gt))
 
     h, w = gt.shape
     print(f"Middlebury Motorcycle {w}x{h} (scale {args.scale:g}), {int(np.isfinite(gt).sum())} pixels with ground truth; "
           f"model {model} on {predictor.device}; {torch.get_num_threads()} threads; median of {args.repeats} after a warm-up")
     print()
     print(markdown_table(results))
+    print()
+    print(edge_table(results))
     lr = None
     if args.lr_check:
         checked = predictor.predict(left, right, lr_check=True)

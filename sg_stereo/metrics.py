@@ -11,7 +11,8 @@ of the per-image values (GwcNet/MSNet style) and the pooled value over all valid
 
 Beyond the headline metrics: :func:`range_breakdown` / :class:`RangeAccumulator` split them by the
 ground truth's place in the model's range (near 0, middle, last ``10`` px and beyond);
-:func:`sparsification` scores an uncertainty estimate (sparsification curve, oracle, AUSE) and
+:func:`edge_breakdown` / :class:`EdgeAccumulator` split them into the pixels near a ground-truth depth edge
+and the others; :func:`sparsification` scores an uncertainty estimate (sparsification curve, oracle, AUSE) and
 :func:`multimodality` measures how much of a predicted distribution lies away from its mode.
 """
 
@@ -190,6 +191,125 @@ class RangeAccumulator:
         edges = range_edges(self.max_disp, self.low, self.high_margin)
         empty = {"n": 0.0, "abs_err": 0.0, "d1": 0.0, "bad1": 0.0, "bad2": 0.0, "bad3": 0.0}
         return {name: _range_record(self._totals.get(name, empty), edges[name]) for name in RANGE_NAMES}
+
+
+# --------------------------------------------------------------------------------------------------
+# Errors near ground-truth discontinuities
+
+#: The two regions of :func:`edge_breakdown`, in order.
+EDGE_NAMES = ("edge", "interior")
+#: :func:`edge_regions`' default radius (px): one cell of the quarter-resolution cost volume, the distance
+#: over which the bilinear upsampling of the volume mixes the two sides of an edge.
+EDGE_RADIUS = 4
+#: :func:`discontinuities`' default jump (px) between 4-neighbours: a plane must be slanted by more than
+#: 2 px of disparity per pixel to reach it, so only depth edges do.
+EDGE_JUMP = 2.0
+
+
+def discontinuities(gt, jump: float = EDGE_JUMP, holes_are_edges: bool = True) -> torch.Tensor:
+    """The pixels on a ground-truth depth edge: bool ``[H, W]``.
+
+    A pixel with finite ground truth is on an edge when a 4-neighbour with finite ground truth differs
+    from it by more than ``jump`` px, or (``holes_are_edges``) when a 4-neighbour has none: in a dense
+    ground truth (Middlebury, the synthetic sets) a hole is an occlusion, which lies beside a depth edge.
+    Pass ``holes_are_edges=False`` for a sparse ground truth (KITTI's LiDAR), whose holes are not edges.
+    The image border is not an edge.
+
+    Args:
+        gt: ``[H, W]`` disparities in pixels (numpy or torch), non-finite where there is none (a map that
+            marks missing pixels with 0 must set them to NaN first).
+        jump: the largest difference (px) between 4-neighbours that is not an edge.
+    """
+    g = _as_tensor(gt).double()
+    if g.dim() != 2:
+        raise ValueError(f"expected a [H, W] ground truth, got shape {tuple(g.shape)}")
+    has = torch.isfinite(g)
+    edge = torch.zeros_like(has)
+    for dim in (0, 1):
+        a = g.narrow(dim, 0, g.shape[dim] - 1)
+        b = g.narrow(dim, 1, g.shape[dim] - 1)
+        ha, hb = has.narrow(dim, 0, g.shape[dim] - 1), has.narrow(dim, 1, g.shape[dim] - 1)
+        both = ha & hb
+        step = both & ((a - b).abs() > jump)
+        if holes_are_edges:
+            step_a = step | (ha & ~hb)  # a is on an edge when b is a hole
+            step_b = step | (hb & ~ha)
+        else:
+            step_a = step_b = step
+        edge.narrow(dim, 0, g.shape[dim] - 1).logical_or_(step_a)
+        edge.narrow(dim, 1, g.shape[dim] - 1).logical_or_(step_b)
+    return edge & has
+
+
+def edge_regions(gt, valid=None, radius: int = EDGE_RADIUS, jump: float = EDGE_JUMP,
+                 holes_are_edges: bool = True) -> dict[str, torch.Tensor]:
+    """``{"edge", "interior"}`` bool ``[H, W]`` masks: the pixels with ground truth (and in ``valid``) within
+    ``radius`` px (a ``(2 * radius + 1)``-square) of a :func:`discontinuities` pixel, and the others."""
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, got {radius}")
+    g = _as_tensor(gt)
+    edges = discontinuities(g, jump, holes_are_edges)
+    near = torch.nn.functional.max_pool2d(edges[None, None].float(), 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0
+    base = torch.isfinite(g.double())
+    if valid is not None:
+        valid = _as_tensor(valid).to(torch.bool)
+        if valid.shape != g.shape:
+            raise ValueError(f"valid mask {tuple(valid.shape)} does not match ground truth {tuple(g.shape)}")
+        base &= valid
+    return {"edge": base & near, "interior": base & ~near}
+
+
+def edge_counts(pred, gt, valid=None, radius: int = EDGE_RADIUS, jump: float = EDGE_JUMP,
+                holes_are_edges: bool = True) -> dict[str, dict[str, float]]:
+    """:func:`error_counts` of one image for each region of :func:`edge_regions` (sums, to pool over images)."""
+    regions = edge_regions(gt, valid, radius, jump, holes_are_edges)
+    return {name: error_counts(pred, gt, regions[name]) for name in EDGE_NAMES}
+
+
+def _edge_record(counts: dict[str, float], total: float) -> dict[str, float]:
+    record = {"pixels": int(counts["n"]), "share": 100.0 * counts["n"] / total if total else float("nan")}
+    record.update(_from_counts(counts))
+    return record
+
+
+def edge_breakdown(pred, gt, valid=None, radius: int = EDGE_RADIUS, jump: float = EDGE_JUMP,
+                   holes_are_edges: bool = True) -> dict[str, dict[str, float]]:
+    """EPE (px), D1, bad-1/2/3 (%) near ground-truth depth edges and away from them.
+
+    ``edge``: the pixels within ``radius`` px of a :func:`discontinuities` pixel (a jump of more than
+    ``jump`` px to a 4-neighbour, or, with ``holes_are_edges``, a neighbour without ground truth);
+    ``interior``: the other pixels. Only pixels of ``valid`` with a finite ``gt`` count.
+
+    Returns:
+        ``{"edge" | "interior": {"pixels", "share" (% of the scored pixels), "epe", "d1", "bad1", "bad2",
+        "bad3"}}`` (metrics NaN for an empty region).
+    """
+    counts = edge_counts(pred, gt, valid, radius, jump, holes_are_edges)
+    total = sum(c["n"] for c in counts.values())
+    return {name: _edge_record(counts[name], total) for name in EDGE_NAMES}
+
+
+@dataclass
+class EdgeAccumulator:
+    """Pools :func:`edge_counts` over images: ``update(pred, gt, valid)`` per image, ``summary()`` gives
+    :func:`edge_breakdown`'s dict over every pixel of every image."""
+
+    radius: int = EDGE_RADIUS
+    jump: float = EDGE_JUMP
+    holes_are_edges: bool = True
+    _totals: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def update(self, pred, gt, valid=None) -> None:
+        for name, counts in edge_counts(pred, gt, valid, self.radius, self.jump, self.holes_are_edges).items():
+            total = self._totals.setdefault(name, dict.fromkeys(counts, 0.0))
+            for k, v in counts.items():
+                total[k] += v
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        empty = {"n": 0.0, "abs_err": 0.0, "d1": 0.0, "bad1": 0.0, "bad2": 0.0, "bad3": 0.0}
+        totals = {name: self._totals.get(name, empty) for name in EDGE_NAMES}
+        n = sum(c["n"] for c in totals.values())
+        return {name: _edge_record(totals[name], n) for name in EDGE_NAMES}
 
 
 # --------------------------------------------------------------------------------------------------

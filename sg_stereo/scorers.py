@@ -19,8 +19,9 @@ A scorer (a :class:`Scorer`) has
 The scorers of ``evaluate``'s keywords: :class:`MetricScorer` (``masks``, ``summary``, ``per_image``:
 always), :class:`RangeScorer` (``by_range=True``), :class:`ConfidenceScorer` (``confidence=True``),
 :class:`MultimodalityScorer` (``multimodality=True``) and :class:`KittiSubmissionWriter`
-(``save_kitti_submission=``, writes files, no key). A new extra is one more subclass, passed as
-``evaluate(..., scorers=[MyScorer()])``.
+(``save_kitti_submission=``, writes files, no key). :class:`EdgeScorer` (errors near ground-truth depth
+edges and away from them) has no keyword: pass it as ``evaluate(..., scorers=[EdgeScorer()])``, as any new
+extra, which is one more subclass.
 """
 
 from __future__ import annotations
@@ -36,11 +37,11 @@ import numpy as np
 import torch
 
 from .inference import StereoPredictor
-from .metrics import MetricAccumulator, RangeAccumulator, sparsification
+from .metrics import EDGE_JUMP, EDGE_RADIUS, EdgeAccumulator, MetricAccumulator, RangeAccumulator, sparsification
 from .metrics import multimodality as _multimodality
 from .modeling_sg import SGStereoModel
 
-__all__ = ["ConfidenceScorer", "KittiSubmissionWriter", "MetricScorer", "MultimodalityScorer", "Prediction",
+__all__ = ["ConfidenceScorer", "EdgeScorer", "KittiSubmissionWriter", "MetricScorer", "MultimodalityScorer", "Prediction",
            "RangeScorer", "Scorer", "accumulator_summary", "finite_or_none", "multimodality_of"]
 
 
@@ -163,6 +164,42 @@ class RangeScorer(Scorer):
                                     for name, record in acc.summary().items()}
                               for key, acc in self.accumulators.items()}
         result["by_range_model_max_disp"] = self.model_max_disp
+
+
+class EdgeScorer(Scorer):
+    """``result["by_edge"][mask][region]``: the metrics of every mask split into the pixels within ``radius``
+    px of a ground-truth depth edge (``edge``) and the others (``interior``), pooled over all pixels
+    (:class:`~sg_stereo.metrics.EdgeAccumulator`), and ``result["by_edge_settings"]``.
+
+    The edges are found on the whole ground truth (every finite pixel ``> 0``, whatever the mask), so a mask
+    that leaves out far disparities does not make edges of its own.
+
+    Args:
+        radius: the ``edge`` region's half-width (px) around an edge pixel.
+        jump: a difference of more than ``jump`` px between 4-neighbours is an edge.
+        holes_are_edges: a pixel beside one without ground truth is on an edge (right for a dense ground
+            truth, whose holes are occlusions; pass ``False`` for a sparse one such as KITTI's).
+    """
+
+    def __init__(self, radius: int = EDGE_RADIUS, jump: float = EDGE_JUMP, holes_are_edges: bool = True) -> None:
+        self.radius, self.jump, self.holes_are_edges = int(radius), float(jump), bool(holes_are_edges)
+        self.accumulators: dict[str, EdgeAccumulator] = {}
+
+    def update(self, sample: dict[str, Any], prediction: Prediction) -> None:
+        if prediction.ground_truth is None:
+            return
+        gt = prediction.ground_truth
+        gt = np.where(np.isfinite(gt) & (gt > 0), gt, np.nan).astype(np.float32)
+        for key, mask in prediction.masks.items():
+            if key not in self.accumulators:
+                self.accumulators[key] = EdgeAccumulator(self.radius, self.jump, self.holes_are_edges)
+            self.accumulators[key].update(prediction.disparity, gt, mask)
+
+    def write(self, result: dict[str, Any]) -> None:
+        result["by_edge"] = {key: {name: {k: finite_or_none(v) for k, v in record.items()}
+                                   for name, record in acc.summary().items()}
+                             for key, acc in self.accumulators.items()}
+        result["by_edge_settings"] = {"radius": self.radius, "jump": self.jump, "holes_are_edges": self.holes_are_edges}
 
 
 class ConfidenceScorer(Scorer):

@@ -41,10 +41,16 @@ def test_held_out_by_range_scores_a_larger_held_out_set_and_counts_pair_wins(tmp
     for row in report["rows"]:
         assert len(row["per_pair_epe"]) == 3
         assert sum(row["per_pair_epe"]) / 3 == pytest.approx(row["all"]["epe"], rel=1e-6)
+        near, interior = row["by_edge"]["edge"], row["by_edge"]["interior"]
+        assert near["pixels"] > 0 and interior["pixels"] > 0  # generated scenes have depth edges and surfaces
+        assert near["share"] + interior["share"] == pytest.approx(100.0)
+        pooled = (near["epe"] * near["pixels"] + interior["epe"] * interior["pixels"]) / (near["pixels"] + interior["pixels"])
+        assert pooled == pytest.approx(row["all"]["epe_pooled"], rel=1e-5)
     a, b = (r["per_pair_epe"] for r in report["rows"])
     wins = sum(y < x for x, y in zip(a, b))
     printed = capsys.readouterr().out
     assert "3 held-out pairs" in printed
+    assert "| model | edge share % | edge EPE / bad-2 / bad-3 |" in printed
     assert f"{models[1]}: lower on {wins} of 3 pairs" in printed
     assert f"largest loss {max(y - x for x, y in zip(a, b)):.2f}" in printed
 

@@ -52,3 +52,80 @@ def test_non_finite_predictions_are_errors_not_ignored():
     assert m["bad1"] == pytest.approx(50.0)
     # non-finite ground truth is simply not scored
     assert image_metrics(np.array([[1.0, 5.0]]), np.array([[1.0, np.nan]]))["epe"] == 0.0
+
+
+# ---- errors near ground-truth depth edges
+
+
+def _step_gt(h: int = 12, w: int = 20, col: int = 10) -> np.ndarray:
+    """A fronto-parallel step: 5 px left of column ``col``, 25 px from it on (an edge between col-1 and col)."""
+    gt = np.full((h, w), 5.0, np.float32)
+    gt[:, col:] = 25.0
+    return gt
+
+
+def test_discontinuities_mark_both_sides_of_a_jump_and_not_a_slant():
+    from sg_stereo.metrics import discontinuities
+
+    edge = discontinuities(_step_gt()).numpy()
+    assert edge[:, 9].all() and edge[:, 10].all() and edge.sum() == 2 * 12
+    slant = np.tile(np.arange(20, dtype=np.float32) * 1.9, (12, 1))  # 1.9 px per pixel: under the 2 px jump
+    assert not discontinuities(slant).any()
+    assert discontinuities(slant, jump=1.5).all()
+
+
+def test_holes_are_edges_only_when_asked():
+    from sg_stereo.metrics import discontinuities
+
+    gt = np.full((9, 9), 10.0, np.float32)
+    gt[4, 4] = np.nan  # an occluded pixel in a dense map
+    edge = discontinuities(gt).numpy()
+    assert edge.sum() == 4 and edge[3, 4] and edge[5, 4] and edge[4, 3] and edge[4, 5]
+    assert not edge[4, 4]  # a pixel without ground truth is never scored
+    assert not discontinuities(gt, holes_are_edges=False).any()  # a sparse map: a hole is not an edge
+
+
+def test_edge_breakdown_splits_pixels_by_distance_to_the_edge():
+    from sg_stereo.metrics import EdgeAccumulator, edge_breakdown, edge_regions
+
+    gt = _step_gt()
+    regions = edge_regions(gt, radius=2)
+    # columns 7..12 lie within 2 px of the edge pixels in columns 9 and 10
+    assert regions["edge"].numpy().sum(axis=0).tolist() == [0] * 7 + [12] * 6 + [0] * 7
+    assert (regions["edge"] ^ regions["interior"]).all()
+    pred = gt + np.where(regions["edge"].numpy(), 4.0, 0.5).astype(np.float32)  # bad near the edge only
+    split = edge_breakdown(pred, gt, radius=2)
+    assert split["edge"]["pixels"] == 72 and split["interior"]["pixels"] == 168
+    assert split["edge"]["share"] == pytest.approx(30.0)
+    assert split["edge"]["epe"] == pytest.approx(4.0) and split["edge"]["bad3"] == 100.0
+    assert split["interior"]["epe"] == pytest.approx(0.5) and split["interior"]["bad1"] == 0.0
+    # a valid mask removes pixels from both regions but does not move the edge
+    valid = np.ones_like(gt, dtype=bool)
+    valid[:, 10:] = False
+    masked = edge_breakdown(pred, gt, valid, radius=2)
+    assert masked["edge"]["pixels"] == 36 and masked["interior"]["pixels"] == 84
+    # pooled over images: the same as one image twice
+    acc = EdgeAccumulator(radius=2)
+    acc.update(pred, gt)
+    acc.update(pred, gt)
+    pooled = acc.summary()
+    assert pooled["edge"]["pixels"] == 144 and pooled["edge"]["epe"] == pytest.approx(4.0)
+    assert pooled["interior"]["share"] == pytest.approx(70.0)
+
+
+def test_edge_scorer_ignores_zero_as_missing_and_writes_its_settings():
+    from sg_stereo.scorers import EdgeScorer, Prediction
+
+    gt = _step_gt()
+    gt_sparse = gt.copy()
+    gt_sparse[:, 15:] = 0.0  # no ground truth there (the 0 convention): not a jump from 25 to 0
+    pred = gt_sparse + 1.5
+    masks = {"all": gt_sparse > 0}
+    scorer = EdgeScorer(radius=1, holes_are_edges=False)
+    scorer.update({}, Prediction(0, "p", pred, None, gt_sparse, masks))
+    result: dict = {}
+    scorer.write(result)
+    assert result["by_edge_settings"] == {"radius": 1, "jump": 2.0, "holes_are_edges": False}
+    # only the step at columns 9/10 is an edge: columns 8..11, 12 rows
+    assert result["by_edge"]["all"]["edge"]["pixels"] == 48
+    assert result["by_edge"]["all"]["interior"]["pixels"] == 12 * 15 - 48

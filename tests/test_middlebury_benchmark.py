@@ -115,6 +115,14 @@ def test_script_half_resolution(random_model_dir, tmp_path, capsys):
         assert 0 <= r["bad3"] <= r["bad2"] <= r["bad1"] <= 100
         assert r["d1"] <= r["bad3"]
         assert r["time_s"] > 0
+        near, interior = r["by_edge"]["edge"], r["by_edge"]["interior"]
+        assert near["pixels"] + interior["pixels"] == report["valid_pixels"], name
+        assert near["share"] + interior["share"] == pytest.approx(100.0)
+        assert near["share_of_bad2"] + interior["share_of_bad2"] == pytest.approx(100.0)
+        # the two regions' pixel-weighted EPE is the method's EPE
+        pooled = (near["epe"] * near["pixels"] + interior["epe"] * interior["pixels"]) / report["valid_pixels"]
+        assert pooled == pytest.approx(r["epe"], rel=1e-5), name
+    assert "| method | near EPE |" in text and text.count("| sgbm |") == 2
     # the metric code and the SGBM setup work: a tuned SGBM is within ~1 px at half resolution
     assert report["methods"]["sgbm"]["epe"] < 5.0
     assert report["methods"]["sgbm"]["bad3"] < 25.0
