@@ -31,6 +31,8 @@
 #  - the eighth run (from the seventh run's step 600, peak lr 5e-5, seed 8, 600 steps) is the shipped model, chosen on
 #    64 held-out pairs of this recipe (--test-pairs 64): 18.99 px / 41.79 % bad-2 against 19.54 / 43.45, 96 px set
 #    4.30 / 19.73; a rerun from it: --init-from pretrained/sg-stereo-synthetic --disparity-weight 0.02 --lr 5e-5;
+#  - the ninth run (that rerun with seed 9, 600 steps) was not shipped: 64-pair EPE 18.64 px but bad-2 41.95 %
+#    against 41.79 %, and 96 px set bad-2 20.31 against 19.73 % (docs/learning_curves.md);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
