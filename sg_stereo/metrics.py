@@ -73,6 +73,19 @@ def _from_counts(c: dict[str, float]) -> dict[str, float]:
     return out
 
 
+def _zero_counts() -> dict[str, float]:
+    """The :func:`error_counts` of no pixel."""
+    return {"n": 0.0, "abs_err": 0.0, "d1": 0.0, "bad1": 0.0, "bad2": 0.0, "bad3": 0.0}
+
+
+def _pool_regions(totals: dict[str, dict[str, float]], counts_by_region: dict[str, dict[str, float]]) -> None:
+    """Add one image's per-region :func:`error_counts` into ``totals`` (in place), region by region."""
+    for name, counts in counts_by_region.items():
+        total = totals.setdefault(name, _zero_counts())
+        for k, v in counts.items():
+            total[k] += v
+
+
 def image_metrics(pred, gt, valid=None) -> dict[str, float]:
     """EPE (px), D1, bad-1/2/3 (%) of one image ``[H, W]``; NaN when no pixel is valid."""
     return _from_counts(error_counts(pred, gt, valid))
@@ -87,7 +100,7 @@ class MetricAccumulator:
     """
 
     per_image: list[dict] = field(default_factory=list)
-    _totals: dict[str, float] = field(default_factory=lambda: {"n": 0.0, "abs_err": 0.0, "d1": 0.0, "bad1": 0.0, "bad2": 0.0, "bad3": 0.0})
+    _totals: dict[str, float] = field(default_factory=_zero_counts)
 
     def update(self, pred, gt, valid=None, name: str | None = None) -> dict[str, float]:
         pred, gt = _as_tensor(pred), _as_tensor(gt)
@@ -182,15 +195,11 @@ class RangeAccumulator:
     _totals: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def update(self, pred, gt, valid=None) -> None:
-        for name, counts in range_counts(pred, gt, valid, self.max_disp, self.low, self.high_margin).items():
-            total = self._totals.setdefault(name, dict.fromkeys(counts, 0.0))
-            for k, v in counts.items():
-                total[k] += v
+        _pool_regions(self._totals, range_counts(pred, gt, valid, self.max_disp, self.low, self.high_margin))
 
     def summary(self) -> dict[str, dict[str, float]]:
         edges = range_edges(self.max_disp, self.low, self.high_margin)
-        empty = {"n": 0.0, "abs_err": 0.0, "d1": 0.0, "bad1": 0.0, "bad2": 0.0, "bad3": 0.0}
-        return {name: _range_record(self._totals.get(name, empty), edges[name]) for name in RANGE_NAMES}
+        return {name: _range_record(self._totals.get(name, _zero_counts()), edges[name]) for name in RANGE_NAMES}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -300,14 +309,10 @@ class EdgeAccumulator:
     _totals: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def update(self, pred, gt, valid=None) -> None:
-        for name, counts in edge_counts(pred, gt, valid, self.radius, self.jump, self.holes_are_edges).items():
-            total = self._totals.setdefault(name, dict.fromkeys(counts, 0.0))
-            for k, v in counts.items():
-                total[k] += v
+        _pool_regions(self._totals, edge_counts(pred, gt, valid, self.radius, self.jump, self.holes_are_edges))
 
     def summary(self) -> dict[str, dict[str, float]]:
-        empty = {"n": 0.0, "abs_err": 0.0, "d1": 0.0, "bad1": 0.0, "bad2": 0.0, "bad3": 0.0}
-        totals = {name: self._totals.get(name, empty) for name in EDGE_NAMES}
+        totals = {name: self._totals.get(name, _zero_counts()) for name in EDGE_NAMES}
         n = sum(c["n"] for c in totals.values())
         return {name: _edge_record(totals[name], n) for name in EDGE_NAMES}
 
