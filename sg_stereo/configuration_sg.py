@@ -48,7 +48,7 @@ def _integer(field: str, value: Any) -> int:
 
 
 #: The loss fields: what a training step may set for itself (:class:`sg_stereo.sampling_gaussian.LossSettings`).
-LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target", "disparity_weight")
+LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target", "disparity_weight", "edge_weight")
 
 #: The numeric loss fields that may be 0 (the others must be > 0).
 _NON_NEGATIVE_LOSS_FIELDS = ("sg_lambda", "disparity_weight")
@@ -119,6 +119,11 @@ class SGConfig(PretrainedConfig):
             smooth_l1(d, gt)`. It penalises what the distribution losses barely see: probability mass far from
             the ground truth, which pulls the expectation away from it. `>= 0`; `0` is the paper's loss; with
             `loss="smooth_l1"` it adds nothing (that loss is already the disparity term).
+        edge_weight (`float`, defaults to 1.0):
+            Loss weight of the training pixels near a ground-truth depth edge, against 1 for the others: within
+            4 px (one quarter-resolution cell) of a jump of more than 2 px to a 4-neighbour or of a pixel without
+            valid ground truth (:func:`sg_stereo.metrics.edge_regions` on the valid pixels). Every head's loss is
+            then the weighted mean over the valid pixels. `> 0`; `1` is the paper's unweighted mean.
         head_weights (`list[float]`, *optional*):
             Loss weight of every training head in the official order. Defaults to the backbone model's
             ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
@@ -157,6 +162,7 @@ class SGConfig(PretrainedConfig):
         igev_freeze_bn: bool = True,
         sg_target: str = "sampled",
         disparity_weight: float = 0.0,
+        edge_weight: float = 1.0,
         **kwargs: Any,
     ) -> None:
         self.backbone = backbone
@@ -176,6 +182,7 @@ class SGConfig(PretrainedConfig):
         self.igev_freeze_bn = igev_freeze_bn
         self.sg_target = sg_target
         self.disparity_weight = disparity_weight
+        self.edge_weight = edge_weight
         self.validate()
         super().__init__(**kwargs)
 
@@ -212,7 +219,8 @@ class SGConfig(PretrainedConfig):
         self.interpolation = _choice("interpolation", self.interpolation, INTERPOLATION_MODES)
         checked = check_loss_fields(loss=self.loss, sigma=self.sigma, sg_lambda=self.sg_lambda,
                                     laplace_b=self.laplace_b, sg_target=getattr(self, "sg_target", "sampled"),
-                                    disparity_weight=getattr(self, "disparity_weight", 0.0))
+                                    disparity_weight=getattr(self, "disparity_weight", 0.0),
+                                    edge_weight=getattr(self, "edge_weight", 1.0))
         for name, value in checked.items():
             setattr(self, name, value)
         weights = facts.official_head_weights if self.head_weights is None else self.head_weights

@@ -216,7 +216,7 @@ EDGE_JUMP = 2.0
 
 
 def discontinuities(gt, jump: float = EDGE_JUMP, holes_are_edges: bool = True) -> torch.Tensor:
-    """The pixels on a ground-truth depth edge: bool ``[H, W]``.
+    """The pixels on a ground-truth depth edge: bool ``[H, W]`` (or ``[..., H, W]`` for a batch of maps).
 
     A pixel with finite ground truth is on an edge when a 4-neighbour with finite ground truth differs
     from it by more than ``jump`` px, or (``holes_are_edges``) when a 4-neighbour has none: in a dense
@@ -225,40 +225,41 @@ def discontinuities(gt, jump: float = EDGE_JUMP, holes_are_edges: bool = True) -
     The image border is not an edge.
 
     Args:
-        gt: ``[H, W]`` disparities in pixels (numpy or torch), non-finite where there is none (a map that
-            marks missing pixels with 0 must set them to NaN first).
+        gt: ``[H, W]`` or ``[..., H, W]`` disparities in pixels (numpy or torch), non-finite where there is
+            none (a map that marks missing pixels with 0 must set them to NaN first).
         jump: the largest difference (px) between 4-neighbours that is not an edge.
     """
     g = _as_tensor(gt).double()
-    if g.dim() != 2:
-        raise ValueError(f"expected a [H, W] ground truth, got shape {tuple(g.shape)}")
+    if g.dim() < 2:
+        raise ValueError(f"expected a [H, W] (or [..., H, W]) ground truth, got shape {tuple(g.shape)}")
     has = torch.isfinite(g)
     edge = torch.zeros_like(has)
-    for dim in (0, 1):
-        a = g.narrow(dim, 0, g.shape[dim] - 1)
-        b = g.narrow(dim, 1, g.shape[dim] - 1)
-        ha, hb = has.narrow(dim, 0, g.shape[dim] - 1), has.narrow(dim, 1, g.shape[dim] - 1)
-        both = ha & hb
-        step = both & ((a - b).abs() > jump)
+    for dim in (g.dim() - 2, g.dim() - 1):
+        n = g.shape[dim] - 1
+        a, b = g.narrow(dim, 0, n), g.narrow(dim, 1, n)
+        ha, hb = has.narrow(dim, 0, n), has.narrow(dim, 1, n)
+        step = ha & hb & ((a - b).abs() > jump)
         if holes_are_edges:
             step_a = step | (ha & ~hb)  # a is on an edge when b is a hole
             step_b = step | (hb & ~ha)
         else:
             step_a = step_b = step
-        edge.narrow(dim, 0, g.shape[dim] - 1).logical_or_(step_a)
-        edge.narrow(dim, 1, g.shape[dim] - 1).logical_or_(step_b)
+        edge.narrow(dim, 0, n).logical_or_(step_a)
+        edge.narrow(dim, 1, n).logical_or_(step_b)
     return edge & has
 
 
 def edge_regions(gt, valid=None, radius: int = EDGE_RADIUS, jump: float = EDGE_JUMP,
                  holes_are_edges: bool = True) -> dict[str, torch.Tensor]:
-    """``{"edge", "interior"}`` bool ``[H, W]`` masks: the pixels with ground truth (and in ``valid``) within
-    ``radius`` px (a ``(2 * radius + 1)``-square) of a :func:`discontinuities` pixel, and the others."""
+    """``{"edge", "interior"}`` bool ``[H, W]`` (or ``[..., H, W]``) masks: the pixels with ground truth (and
+    in ``valid``) within ``radius`` px (a ``(2 * radius + 1)``-square) of a :func:`discontinuities` pixel, and
+    the others."""
     if radius < 0:
         raise ValueError(f"radius must be >= 0, got {radius}")
     g = _as_tensor(gt)
     edges = discontinuities(g, jump, holes_are_edges)
-    near = torch.nn.functional.max_pool2d(edges[None, None].float(), 2 * radius + 1, stride=1, padding=radius)[0, 0] > 0
+    flat = edges.reshape(-1, 1, *edges.shape[-2:]).float()
+    near = (torch.nn.functional.max_pool2d(flat, 2 * radius + 1, stride=1, padding=radius) > 0).reshape(edges.shape)
     base = torch.isfinite(g.double())
     if valid is not None:
         valid = _as_tensor(valid).to(torch.bool)

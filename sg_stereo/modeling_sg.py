@@ -16,7 +16,7 @@ from . import loading
 from .backbones import BackboneOutput, get_backbone_class
 from .configuration_sg import SGConfig
 from .ops import regress, regress_moments
-from .sampling_gaussian import LossSettings, head_loss, l1_loss, valid_mask
+from .sampling_gaussian import LossSettings, head_loss, l1_loss, pixel_weights, valid_mask
 
 
 @dataclass
@@ -202,7 +202,7 @@ class SGStereoModel(SGPreTrainedModel):
             valid = valid[:, 0] if valid is not None and valid.dim() == 4 and valid.shape[1] == 1 else valid
             if disparity.shape != final.shape:
                 raise ValueError(f"ground-truth disparity must be [B, H, W] = {tuple(final.shape)}, got {tuple(disparity.shape)}")
-            mask = valid_mask(cfg, disparity.to(final.dtype), valid)
+            mask = pixel_weights(loss_cfg, disparity, valid_mask(cfg, disparity.to(final.dtype), valid))
             weights = cfg.head_weights if self.training else [1.0] * len(heads)
             if len(weights) != len(heads):
                 raise ValueError(f"config.head_weights has {len(weights)} entries for {len(heads)} heads")

@@ -179,13 +179,21 @@ def laplacian_target(mu: torch.Tensor, num_bins: int, b: float) -> torch.Tensor:
 
 
 def _masked_mean(per_pixel: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
-    """Mean of ``per_pixel`` ``[B, H, W]`` over ``valid``; 0 (keeping the graph) when nothing is valid."""
+    """Mean of ``per_pixel`` ``[B, H, W]`` over ``valid``; 0 (keeping the graph) when nothing is valid.
+
+    ``valid`` is a bool mask, or non-negative float weights (:func:`pixel_weights`): then the weighted mean
+    ``sum(w * x) / sum(w)`` over the pixels with ``w > 0``.
+    """
     if valid is None:
         return per_pixel.mean()
-    valid = valid.to(torch.bool)
     if valid.shape != per_pixel.shape:
         raise ValueError(f"valid mask shape {tuple(valid.shape)} does not match the loss map {tuple(per_pixel.shape)}")
     zeros = torch.zeros_like(per_pixel)
+    if valid.is_floating_point():
+        weight = valid.to(per_pixel.dtype)
+        total = (torch.where(weight > 0, per_pixel, zeros) * weight).sum()
+        return total / weight.sum().clamp_min(torch.finfo(weight.dtype).tiny)
+    valid = valid.to(torch.bool)
     total = torch.where(valid, per_pixel, zeros).sum()
     return total / valid.sum().clamp_min(1).to(per_pixel.dtype)
 
@@ -270,6 +278,27 @@ def valid_mask(config: "SGConfig", gt: torch.Tensor, valid: torch.Tensor | None 
     return mask
 
 
+def pixel_weights(config: "SGConfig", gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The per-pixel loss weights of ``config.edge_weight``: ``mask`` itself when it is 1, otherwise a float
+    ``[B, H, W]`` map, ``edge_weight`` on the valid pixels near a ground-truth depth edge, 1 on the other
+    valid pixels and 0 elsewhere.
+
+    "Near an edge" is :func:`sg_stereo.metrics.edge_regions` (within 4 px of a jump of more than 2 px, or
+    of a pixel outside ``mask``) on the ground truth restricted to ``mask``: the same regions as the
+    benchmarks' near-edge scores, found on each training crop.
+    """
+    weight = float(getattr(config, "edge_weight", 1.0))
+    if weight == 1.0:
+        return mask
+    from .metrics import edge_regions
+
+    with torch.no_grad():
+        masked = torch.where(mask, gt.double(), torch.full_like(gt, float("nan"), dtype=torch.float64))
+        near = edge_regions(masked)["edge"]
+        out = mask.to(gt.dtype if gt.is_floating_point() else torch.float32)
+        return torch.where(near, torch.full_like(out, weight), out)
+
+
 def head_loss(config: "SGConfig", head: "Regression", gt: torch.Tensor, mask: torch.Tensor, disparity: torch.Tensor | None = None) -> torch.Tensor:
     """The configured loss of one head.
 
@@ -279,7 +308,7 @@ def head_loss(config: "SGConfig", head: "Regression", gt: torch.Tensor, mask: to
             and the bin convention.
         head: the head's :class:`~sg_stereo.ops.Regression` (distribution over bins at full resolution).
         gt: ground-truth disparity in pixels ``[B, H, W]``.
-        mask: bool ``[B, H, W]`` from :func:`valid_mask`.
+        mask: bool ``[B, H, W]`` from :func:`valid_mask`, or float per-pixel weights from :func:`pixel_weights`.
         disparity: the head's disparity when it is not the expectation of ``head`` (IGEV's
             context-upsampled initial disparity); defaults to ``head.disparity``. ``"smooth_l1"`` supervises
             it alone; the distribution losses add ``disparity_weight * smooth_l1`` on it when that is > 0.
