@@ -129,3 +129,21 @@ def test_edge_scorer_ignores_zero_as_missing_and_writes_its_settings():
     # only the step at columns 9/10 is an edge: columns 8..11, 12 rows
     assert result["by_edge"]["all"]["edge"]["pixels"] == 48
     assert result["by_edge"]["all"]["interior"]["pixels"] == 12 * 15 - 48
+
+
+def test_edge_regions_of_a_batch_are_each_maps_regions():
+    import torch
+
+    from sg_stereo.metrics import discontinuities, edge_regions
+
+    torch.manual_seed(0)
+    gt = torch.randint(0, 4, (3, 2, 10, 14)).double() * 3.0
+    gt[0, 1, 4, 5] = float("nan")
+    batch = edge_regions(gt, radius=2)
+    assert discontinuities(gt).shape == gt.shape
+    for i in range(3):
+        for j in range(2):
+            one = edge_regions(gt[i, j], radius=2)
+            assert torch.equal(batch["edge"][i, j], one["edge"]) and torch.equal(batch["interior"][i, j], one["interior"])
+    with pytest.raises(ValueError, match=r"\[H, W\]"):
+        discontinuities(torch.zeros(5))

@@ -207,3 +207,89 @@ def test_disparity_weight_is_checked_kept_and_overridable(tmp_path):
     assert LossSettings(cfg, disparity_weight=0.0).disparity_weight == 0.0
     with pytest.raises(ValueError, match="disparity_weight must be >= 0"):
         LossSettings(cfg, disparity_weight=-1)
+
+
+# --------------------------------------------------------------------------------------------------
+# edge_weight: near-edge training pixels weigh more
+
+
+def _step_scene():
+    """Ground truth ``[1, 12, 24]``: 10 px left of column 12, 30 px right of it, and a hole (an occlusion)."""
+    gt = torch.full((1, 12, 24), 10.0)
+    gt[..., 12:] = 30.0
+    gt[0, 2, 3] = float("nan")
+    return gt
+
+
+def test_pixel_weights_put_edge_weight_within_4_px_of_a_jump_or_a_hole():
+    from sg_stereo.sampling_gaussian import pixel_weights
+
+    gt = _step_scene()
+    cfg = SGConfig(max_disp=48, d_ext=8, edge_weight=3.0)
+    mask = valid_mask(cfg, gt)
+    assert pixel_weights(SGConfig(max_disp=48, d_ext=8), gt, mask) is mask  # 1: the plain mean, untouched
+    w = pixel_weights(cfg, gt, mask)
+    assert w.dtype == torch.float32 and w.shape == gt.shape
+    assert w[0, 2, 3] == 0  # no ground truth: no weight
+    assert torch.all(w[0, :, 7:17] == 3.0)  # columns 11 and 12 are the edge; 4 px on either side
+    assert torch.all(w[0, 8:, 17:] == 1.0) and torch.all(w[0, 8:, :7] == 1.0)  # far from the jump and the hole
+    assert w[0, 7, 6] == 3.0 and w[0, 8, 6] == 1.0  # the hole's 4-neighbours (row 3) are edges: 4 px around them
+    # a pixel beyond the valid range counts as missing, so its neighbours are near an edge
+    gt2 = torch.full((1, 12, 24), 10.0)
+    gt2[0, 6, 20] = 60.0
+    w2 = pixel_weights(cfg, gt2, valid_mask(cfg, gt2))
+    assert w2[0, 6, 20] == 0 and w2[0, 6, 16] == 3.0 and w2[0, 6, 14] == 1.0
+
+
+def test_edge_weight_is_the_weighted_mean_of_the_edge_and_interior_losses():
+    """``loss(w) = (w * n_e * L_e + n_i * L_i) / (w * n_e + n_i)`` with ``L_e``, ``L_i`` each region's plain loss."""
+    from sg_stereo.metrics import edge_regions
+    from sg_stereo.sampling_gaussian import pixel_weights
+
+    gt = _step_scene()
+    plain, weighted = (SGConfig(max_disp=48, d_ext=8, disparity_weight=0.1, edge_weight=w) for w in (1.0, 3.0))
+    torch.manual_seed(0)
+    head = _expectation_head(torch.softmax(torch.randn(1, plain.num_bins, 12, 24) * 3, 1))
+    mask = valid_mask(plain, gt)
+    regions = edge_regions(torch.where(mask, gt, torch.nan))
+    n_e, n_i = regions["edge"].sum().item(), regions["interior"].sum().item()
+    assert n_e > 0 and n_i > 0 and n_e + n_i == mask.sum().item()
+    l_e, l_i = (head_loss(plain, head, gt, regions[k]).item() for k in ("edge", "interior"))
+    assert abs(l_e - l_i) > 1e-3  # the two regions' losses differ, so the weighting is visible
+    got = head_loss(weighted, head, gt, pixel_weights(weighted, gt, mask)).item()
+    assert got == pytest.approx((3 * n_e * l_e + n_i * l_i) / (3 * n_e + n_i), rel=1e-5)
+    assert head_loss(plain, head, gt, mask).item() == pytest.approx((n_e * l_e + n_i * l_i) / (n_e + n_i), rel=1e-5)
+    # float weights of 0 / 1 are the bool mask
+    assert head_loss(plain, head, gt, mask.float()).item() == pytest.approx(head_loss(plain, head, gt, mask).item(), rel=1e-6)
+
+
+def test_edge_weight_reaches_the_model_loss_and_leaves_a_scene_without_edges_alone():
+    from sg_stereo import SGStereoModel
+
+    left, right = torch.rand(1, 3, 32, 64), torch.rand(1, 3, 32, 64)
+    flat = torch.full((1, 32, 64), 12.0)
+    step = flat.clone()
+    step[..., 30:] = 24.0
+    losses = {}
+    for w in (1.0, 3.0):
+        torch.manual_seed(0)
+        model = SGStereoModel(SGConfig(backbone="msnet2d", max_disp=48, d_ext=8, edge_weight=w)).train()
+        losses[w] = [model(left, right, disparity=gt).loss.item() for gt in (flat, step)]
+    assert losses[3.0][0] == pytest.approx(losses[1.0][0], rel=1e-6)  # no edge: every weight is 1
+    assert abs(losses[3.0][1] - losses[1.0][1]) > 1e-4
+
+
+def test_edge_weight_is_checked_kept_and_overridable(tmp_path):
+    with pytest.raises(ValueError, match="SGConfig.edge_weight must be > 0"):
+        SGConfig(edge_weight=0)
+    with pytest.raises(ValueError, match="SGConfig.edge_weight must be a number"):
+        SGConfig(edge_weight="3")
+    cfg = SGConfig(edge_weight=3.0)
+    cfg.save_pretrained(tmp_path)
+    assert SGConfig.from_pretrained(tmp_path).edge_weight == 3.0
+    assert SGConfig().edge_weight == 1.0  # the paper's plain mean by default; older configs read as 1
+    from sg_stereo.sampling_gaussian import LossSettings
+
+    assert LossSettings(cfg, edge_weight=1.0).edge_weight == 1.0
+    with pytest.raises(ValueError, match="edge_weight must be > 0"):
+        LossSettings(cfg, edge_weight=-1)

@@ -75,9 +75,9 @@ def test_every_sgconfig_field_is_a_flag_and_reaches_the_model_config(tmp_path):
     cfg = config_from_args(["--backbone", "igev", "--train-iters", "3", "--valid_iters", "4", "--no-igev-freeze-bn",
                             "--sg-target", "unbiased", "--head-weights", "1.0", "--laplace-b", "1.5",
                             "--max-valid-disp", "none", "--min-valid-disp", "0.5",
-                            "--disparity-weight", "0.2"])
+                            "--disparity-weight", "0.2", "--edge-weight", "3"])
     config = cfg.sg_config()
-    assert config.disparity_weight == 0.2
+    assert (config.disparity_weight, config.edge_weight) == (0.2, 3.0)
     assert (config.train_iters, config.valid_iters, config.igev_freeze_bn, config.sg_target) == (3, 4, False, "unbiased")
     assert (config.head_weights, config.laplace_b, config.min_valid_disp) == ([1.0], 1.5, 0.5)
     assert config.max_valid_disp == float(config.max_disp)
