@@ -260,3 +260,19 @@ def test_a_mixed_in_set_joins_the_training_split_only(tmp_path, small_set):
                        (dict(synthetic_mix_size=(0, 64)), "synthetic_mix_size must be two positive integers")):
         with pytest.raises(ValueError, match=match):
             tiny(tmp_path, small_set, **bad).validate()
+
+
+def test_bf16_autocast_on_a_cpu_that_emulates_it_is_warned_about(caplog):
+    from sg_stereo.training.run import warn_emulated_bf16
+
+    avx2, zen5 = frozenset({"avx2", "fma"}), frozenset({"avx2", "avx512f", "avx512_bf16"})
+    with caplog.at_level("WARNING"):
+        assert warn_emulated_bf16("bf16", torch.device("cpu"), flags=avx2)
+    assert "without native bfloat16" in caplog.text and "--mixed_precision" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        assert not warn_emulated_bf16("bf16", torch.device("cpu"), flags=zen5)
+        assert not warn_emulated_bf16("bf16", torch.device("cpu"), flags=frozenset({"amx_bf16"}))
+        assert not warn_emulated_bf16("no", torch.device("cpu"), flags=avx2)
+        assert not warn_emulated_bf16("bf16", torch.device("cuda"), flags=avx2)
+    assert caplog.text == ""

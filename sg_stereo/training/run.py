@@ -206,6 +206,19 @@ def resolve_self_supervision(cfg: TrainingConfig) -> bool:
     return True
 
 
+def warn_emulated_bf16(mixed_precision: str, device: torch.device, flags: Optional[frozenset[str]] = None) -> bool:
+    """Warn (and return True) when bf16 autocast is asked for on a CPU that only emulates bfloat16: there a
+    training step takes many times longer than in float32 (about 20x on AVX2), while on a CPU with AVX512-BF16
+    or AMX it takes about 0.6x (``benchmarks/training_speed.py``)."""
+    from ..cpu import cpu_has_native_bf16
+
+    if mixed_precision != "bf16" or torch.device(device).type != "cpu" or cpu_has_native_bf16(flags):
+        return False
+    logger.warning("mixed_precision=bf16 on a CPU without native bfloat16 (no avx512_bf16 or amx_bf16 flag): "
+                   "bf16 is emulated there, many times slower than float32; leave --mixed_precision at 'no'")
+    return True
+
+
 def start_run(cfg: TrainingConfig) -> Run:
     """Validate ``cfg``, build every part of the run and restore the checkpoint to resume from."""
     from accelerate.utils import set_seed
@@ -218,6 +231,7 @@ def start_run(cfg: TrainingConfig) -> Run:
     setup_logging(accelerator.is_main_process)
     logger.info("training on %s (%d process%s, %s)", accelerator.device, accelerator.num_processes,
                 "es" if accelerator.num_processes > 1 else "", accelerator.distributed_type)
+    warn_emulated_bf16(cfg.mixed_precision, accelerator.device)
     resume_from = _resume_target(cfg, accelerator)
 
     set_seed(cfg.seed)
