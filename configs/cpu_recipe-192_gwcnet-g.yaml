@@ -33,6 +33,10 @@
 #    4.30 / 19.73; a rerun from it: --init-from pretrained/sg-stereo-synthetic --disparity-weight 0.02 --lr 5e-5;
 #  - the ninth run (that rerun with seed 9, 600 steps) was not shipped: 64-pair EPE 18.64 px but bad-2 41.95 %
 #    against 41.79 %, and 96 px set bad-2 20.31 against 19.73 % (docs/learning_curves.md);
+#  - the tenth run (the ninth with edge_weight 3: near-edge pixels weigh 3 times in the loss) was not shipped either:
+#    64-pair 18.96 px / 43.34 % bad-2, 96 px set 4.48 / 21.07, worse than the ninth run on every overall number, so
+#    edge_weight stays at its default 1; on a CPU with native bf16, --mixed_precision bf16 runs the recipe's step in
+#    0.61x the time with the same curve (docs/learning_curves.md);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml
