@@ -20,6 +20,7 @@ from .backbone_specs import BackboneSpec, get_spec
 LOSS_NAMES = ("sg", "smooth_l1", "l1", "ce", "laplacian_ce")
 INTERPOLATION_MODES = ("bilinear", "trilinear")
 SG_TARGET_MODES = ("sampled", "unbiased")
+REFINEMENT_MODES = ("none", "guided")
 
 
 def _spec(name: Any) -> BackboneSpec:
@@ -124,6 +125,15 @@ class SGConfig(PretrainedConfig):
             4 px (one quarter-resolution cell) of a jump of more than 2 px to a 4-neighbour or of a pixel without
             valid ground truth (:func:`sg_stereo.metrics.edge_regions` on the valid pixels). Every head's loss is
             then the weighted mean over the valid pixels. `> 0`; `1` is the paper's unweighted mean.
+        refinement (`str`, defaults to `"none"`):
+            `"none"`: the model's output is the network's own (the official architecture). `"guided"`: a small
+            full-resolution network (:class:`sg_stereo.refinement.GuidedRefinement`) corrects that disparity with
+            a residual, from the left image, the photometric error of the warped right image and the
+            distribution's std; it is supervised with L1 on the valid pixels, weighted by `refinement_weight`.
+        refinement_channels (`int`, defaults to 32):
+            The width of the guided refinement's layers. `>= 1`.
+        refinement_weight (`float`, defaults to 1.0):
+            Loss weight of the guided refinement's L1 term. `>= 0`.
         head_weights (`list[float]`, *optional*):
             Loss weight of every training head in the official order. Defaults to the backbone model's
             ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
@@ -163,6 +173,9 @@ class SGConfig(PretrainedConfig):
         sg_target: str = "sampled",
         disparity_weight: float = 0.0,
         edge_weight: float = 1.0,
+        refinement: str = "none",
+        refinement_channels: int = 32,
+        refinement_weight: float = 1.0,
         **kwargs: Any,
     ) -> None:
         self.backbone = backbone
@@ -183,6 +196,9 @@ class SGConfig(PretrainedConfig):
         self.sg_target = sg_target
         self.disparity_weight = disparity_weight
         self.edge_weight = edge_weight
+        self.refinement = refinement
+        self.refinement_channels = refinement_channels
+        self.refinement_weight = refinement_weight
         self.validate()
         super().__init__(**kwargs)
 
@@ -251,6 +267,13 @@ class SGConfig(PretrainedConfig):
         self.igev_gamma = _number("igev_gamma", self.igev_gamma)
         if not 0 < self.igev_gamma <= 1:
             raise ValueError(f"SGConfig.igev_gamma must be in (0, 1], got {self.igev_gamma!r}")
+        self.refinement = _choice("refinement", getattr(self, "refinement", "none"), REFINEMENT_MODES)
+        self.refinement_channels = _integer("refinement_channels", getattr(self, "refinement_channels", 32))
+        if self.refinement_channels < 1:
+            raise ValueError(f"SGConfig.refinement_channels must be >= 1, got {self.refinement_channels!r}")
+        self.refinement_weight = _number("refinement_weight", getattr(self, "refinement_weight", 1.0))
+        if self.refinement_weight < 0:
+            raise ValueError(f"SGConfig.refinement_weight must be >= 0, got {self.refinement_weight!r}")
         if not isinstance(self.igev_freeze_bn, bool):
             raise ValueError(f"SGConfig.igev_freeze_bn must be True or False, got {self.igev_freeze_bn!r}")
 
@@ -282,8 +305,8 @@ class SGConfig(PretrainedConfig):
 
     @property
     def is_official(self) -> bool:
-        """Whether this configuration is the official network (no range extension, trilinear)."""
-        return self.d_ext == 0 and self.interpolation == "trilinear"
+        """Whether this configuration is the official network (no range extension, trilinear, no refinement)."""
+        return self.d_ext == 0 and self.interpolation == "trilinear" and getattr(self, "refinement", "none") == "none"
 
 
 @dataclass(frozen=True)

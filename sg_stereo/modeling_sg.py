@@ -15,7 +15,8 @@ from transformers.utils import ModelOutput
 from . import loading
 from .backbones import BackboneOutput, get_backbone_class
 from .configuration_sg import SGConfig
-from .ops import regress, regress_moments
+from .ops import moments, regress, regress_moments
+from .refinement import GuidedRefinement
 from .sampling_gaussian import LossSettings, head_loss, l1_loss, pixel_weights, valid_mask
 
 
@@ -74,7 +75,13 @@ class SGPreTrainedModel(PreTrainedModel):
 
     def _init_weights(self, module: nn.Module) -> None:
         """The official initialisation of one module: the network's own ``init_weights`` where it has one
-        (IGEV), else the PSMNet / GwcNet / MSNet rule, :func:`official_init`."""
+        (IGEV), else the PSMNet / GwcNet / MSNet rule, :func:`official_init`. The guided refinement keeps its
+        own rule, :meth:`~sg_stereo.refinement.GuidedRefinement.init_module` (PyTorch's default, its last
+        convolution zero: a fresh refinement is the identity)."""
+        refinement = getattr(self, "refinement", None)
+        if refinement is not None and any(module is m for m in refinement.modules()):
+            refinement.init_module(module)
+            return
         backbone = getattr(self, "backbone", None)
         getattr(backbone, "init_weights", official_init)(module)
 
@@ -120,6 +127,10 @@ class SGStereoModel(SGPreTrainedModel):
     ``{"loss": "smooth_l1"}`` or ``{"sigma": 2.0}``, the fields of
     :data:`~sg_stereo.configuration_sg.LOSS_FIELDS`) replaces the config's loss fields for this call only,
     as the training loop's warm-up loss and sigma schedule do: the config is never changed.
+
+    With ``config.refinement == "guided"`` the model also holds ``self.refinement``
+    (:class:`~sg_stereo.refinement.GuidedRefinement`), which corrects the network's output at full resolution;
+    :meth:`freeze_backbone` trains it alone on a trained network.
     """
 
     # the backbone's facts; every registered subclass sets them
@@ -148,6 +159,9 @@ class SGStereoModel(SGPreTrainedModel):
             raise ValueError(f"{type(self).__name__} is the {self.backbone_name!r} model; config.backbone is {config.backbone!r}")
         super().__init__(config)
         self.backbone = self.network_class(config)
+        if config.refinement == "guided":
+            self.refinement = GuidedRefinement(config.refinement_channels, config.max_disp)
+        self.backbone_frozen = False
         self.post_init()
 
     # ------------------------------------------------------------------------------------ checks
@@ -195,6 +209,12 @@ class SGStereoModel(SGPreTrainedModel):
         refinements, refinement_weights = list(out.refinements or ()), list(out.refinement_weights or ())
         disparities = [d if d is not None else h.disparity for h, d in zip(heads, own)] + refinements
         final = out.final_disparity(heads[-1].disparity)
+        guided = None
+        if cfg.refinement == "guided":
+            _, spread = moments(heads[-1].probability, heads[-1].bin_values)
+            guided = self.refinement(left, right, final, spread)
+            disparities.append(guided)
+            final = guided
 
         loss = None
         if disparity is not None:
@@ -203,11 +223,15 @@ class SGStereoModel(SGPreTrainedModel):
             if disparity.shape != final.shape:
                 raise ValueError(f"ground-truth disparity must be [B, H, W] = {tuple(final.shape)}, got {tuple(disparity.shape)}")
             mask = pixel_weights(loss_cfg, disparity, valid_mask(cfg, disparity.to(final.dtype), valid))
-            weights = cfg.head_weights if self.training else [1.0] * len(heads)
-            if len(weights) != len(heads):
-                raise ValueError(f"config.head_weights has {len(weights)} entries for {len(heads)} heads")
-            loss = sum(w * head_loss(loss_cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
-            loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
+            loss = final.new_zeros(())
+            if not self.backbone_frozen:  # a frozen network's heads have no gradient: only the refinement learns
+                weights = cfg.head_weights if self.backbone.training else [1.0] * len(heads)
+                if len(weights) != len(heads):
+                    raise ValueError(f"config.head_weights has {len(weights)} entries for {len(heads)} heads")
+                loss = sum(w * head_loss(loss_cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
+                loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
+            if guided is not None:
+                loss = loss + cfg.refinement_weight * l1_loss(guided, disparity, mask)
 
         return StereoOutput(
             loss=loss,
@@ -233,12 +257,30 @@ class SGStereoModel(SGPreTrainedModel):
         out: BackboneOutput = self.backbone(left, right)
         cfg = self.config
         disparity, std = regress_moments(out.logits[-1], tuple(left.shape[-2:]), cfg.interpolation, cfg.d_ext, rows_per_chunk)
-        return out.final_disparity(disparity), std
+        disparity = out.final_disparity(disparity)
+        if cfg.refinement == "guided":
+            disparity = self.refinement(left, right, disparity, std)
+        return disparity, std
 
     def train(self, mode: bool = True):
         if mode and getattr(self, "is_inference_optimized", False):
             raise RuntimeError("this model was optimised for inference (BatchNorm folded): train the original model")
-        return super().train(mode)
+        super().train(mode)
+        if getattr(self, "backbone_frozen", False):
+            self.backbone.eval()
+        return self
+
+    def freeze_backbone(self) -> "SGStereoModel":
+        """Train the guided refinement alone: the network's weights stop requiring gradients and the network
+        stays in eval mode (its BatchNorm statistics fixed, only its final head computed) through ``train()``;
+        the loss is then the refinement's L1 term alone. Needs ``config.refinement == "guided"``."""
+        if self.config.refinement == "none":
+            raise ValueError("freeze_backbone trains the guided refinement alone: this model has none "
+                             "(config.refinement is 'none')")
+        self.backbone.requires_grad_(False)
+        self.backbone_frozen = True
+        self.backbone.eval()
+        return self
 
     # ------------------------------------------------------------------------------------ helpers
     def num_inference_parameters(self) -> int:

@@ -63,6 +63,9 @@ def _choice(group: str, obj: Any, name: str, allowed: Sequence[str]) -> None:
 RUN_MODEL_FIELDS = [
     ("init_from", Optional[str], field(default=None, metadata=_help(
         "initial weights: a save_pretrained directory (or Hub id) or an official checkpoint file (.tar/.pth/.ckpt/.safetensors)"))),
+    ("freeze_backbone", bool, field(default=False, metadata=_help(
+        "train the guided refinement alone (needs refinement guided): the network's weights stay as init_from "
+        "gave them, in eval mode, and the loss is the refinement's L1 term"))),
     ("head_init_scale", Optional[float], field(default=None, metadata=_help(
         "fresh models only: multiply the initial weights of the layers that produce the logits (the one-channel "
         "classifier convolutions) by this factor and zero their biases, so that training starts from wide, "
@@ -131,6 +134,8 @@ def _validate_model(self) -> None:
         raise ValueError(f"{g}.sigma_start and sigma_schedule_steps must be set together")
     if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
         _fail(g, "head_init_scale", "must be a finite number >= 0", self.head_init_scale)
+    if self.freeze_backbone and getattr(self, "refinement", "none") == "none":
+        raise ValueError(f"{g}.freeze_backbone trains the guided refinement alone: set refinement to 'guided'")
     self_supervised_settings(self)  # raises on a bad weight
 
 

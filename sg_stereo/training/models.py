@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import logging
 import re
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from ..configuration_sg import SGConfig
 from ..modeling_sg import SGStereoModel
 from ..pretrained import looks_like_hub_id
 from .arguments import SG_CONFIG_FIELDS, TrainingConfig
@@ -29,6 +31,8 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
     path = Path(src)
     if path.is_dir() or looks_like_hub_id(src):
         logger.info("initialising from the save_pretrained model %s", src)
+        if config.refinement != "none" and SGConfig.from_pretrained(src).refinement == "none":
+            return with_fresh_refinement(src, config)
         return SGStereoModel.from_pretrained(src, config=config)
     if path.is_file():
         from ..convert import from_official, load_checkpoint_file
@@ -37,6 +41,21 @@ def build_model(cfg: TrainingConfig) -> SGStereoModel:
         sg = {k: v for k, v in config.to_dict().items() if k in SG_CONFIG_FIELDS and k != "backbone"}
         return from_official(cfg.backbone, load_checkpoint_file(path), **sg)
     raise FileNotFoundError(f"init_from: {src} is neither a model directory nor a checkpoint file")
+
+
+def with_fresh_refinement(src: str, config: SGConfig) -> SGStereoModel:
+    """The model of ``config`` with the network's weights of ``src``, a model directory saved without a guided
+    refinement, and a fresh refinement (the identity: it starts from ``src``'s own output)."""
+    plain = copy.deepcopy(config)
+    plain.refinement = "none"
+    source = SGStereoModel.from_pretrained(src, config=plain)
+    model = SGStereoModel(config)
+    missing, unexpected = model.load_state_dict(source.state_dict(), strict=False)
+    stray = [k for k in missing if not k.startswith("refinement.")] + list(unexpected)
+    if stray:
+        raise ValueError(f"init_from {src}: its weights do not match the network of the config: {stray[:8]}")
+    logger.info("init_from %s has no guided refinement: a fresh one starts as the identity", src)
+    return model
 
 
 def logit_layers(model: torch.nn.Module) -> dict[str, torch.nn.Module]:
@@ -73,7 +92,8 @@ def scale_logit_layers(model: torch.nn.Module, scale: float) -> list[str]:
 
 def build_optimizer(cfg: TrainingConfig, model: torch.nn.Module) -> torch.optim.Optimizer:
     opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
-    return opt_cls(model.parameters(), lr=cfg.lr, betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps,
+    trainable = [p for p in model.parameters() if p.requires_grad]  # freeze_backbone: the refinement's only
+    return opt_cls(trainable, lr=cfg.lr, betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps,
                    weight_decay=cfg.weight_decay)
 
 

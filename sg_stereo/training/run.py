@@ -251,6 +251,10 @@ def start_run(cfg: TrainingConfig) -> Run:
     eval_set = held_out_set(cfg, eval_split, model_config.max_disp) if eval_split else None
     loader = training_loader(cfg, train_set, pin_memory=accelerator.device.type == "cuda")
     model = build_model(cfg)
+    if cfg.freeze_backbone:
+        model.freeze_backbone()
+        logger.info("freeze_backbone: training the guided refinement alone (%d parameters)",
+                    sum(p.numel() for p in model.parameters() if p.requires_grad))
     settings, teacher = None, None
     if self_supervised:
         from .arguments import self_supervised_settings
