@@ -134,6 +134,10 @@ class SGConfig(PretrainedConfig):
             The width of the guided refinement's layers. `>= 1`.
         refinement_weight (`float`, defaults to 1.0):
             Loss weight of the guided refinement's L1 term. `>= 0`.
+        refinement_truncation (`float`, defaults to 0.0):
+            Cap on each pixel's error in the guided refinement's L1 term, `min(|d - gt|, refinement_truncation)` px:
+            pixels off by more (gross mismatches, which a local correction cannot fix) give it no gradient.
+            `>= 0`; `0`: the plain L1.
         head_weights (`list[float]`, *optional*):
             Loss weight of every training head in the official order. Defaults to the backbone model's
             ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
@@ -176,6 +180,7 @@ class SGConfig(PretrainedConfig):
         refinement: str = "none",
         refinement_channels: int = 32,
         refinement_weight: float = 1.0,
+        refinement_truncation: float = 0.0,
         **kwargs: Any,
     ) -> None:
         self.backbone = backbone
@@ -199,6 +204,7 @@ class SGConfig(PretrainedConfig):
         self.refinement = refinement
         self.refinement_channels = refinement_channels
         self.refinement_weight = refinement_weight
+        self.refinement_truncation = refinement_truncation
         self.validate()
         super().__init__(**kwargs)
 
@@ -274,6 +280,9 @@ class SGConfig(PretrainedConfig):
         self.refinement_weight = _number("refinement_weight", getattr(self, "refinement_weight", 1.0))
         if self.refinement_weight < 0:
             raise ValueError(f"SGConfig.refinement_weight must be >= 0, got {self.refinement_weight!r}")
+        self.refinement_truncation = _number("refinement_truncation", getattr(self, "refinement_truncation", 0.0))
+        if self.refinement_truncation < 0:
+            raise ValueError(f"SGConfig.refinement_truncation must be >= 0, got {self.refinement_truncation!r}")
         if not isinstance(self.igev_freeze_bn, bool):
             raise ValueError(f"SGConfig.igev_freeze_bn must be True or False, got {self.igev_freeze_bn!r}")
 

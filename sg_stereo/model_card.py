@@ -135,6 +135,7 @@ def render_model_card(
         "sg_lambda": config.sg_lambda, "interpolation": config.interpolation, "loss": config.loss,
         "head_weights": list(config.head_weights), "num_bins": config.num_bins,
         "input_multiple": config.input_multiple, "normalization": config.normalization,
+        "refinement": getattr(config, "refinement", "none"), "refinement_channels": getattr(config, "refinement_channels", 32),
     }
     template_kwargs = dict(
         model_name=model_name, repo_id=repo_id or model_name, backbone_title=get_spec(config.backbone).title,

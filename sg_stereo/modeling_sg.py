@@ -231,7 +231,7 @@ class SGStereoModel(SGPreTrainedModel):
                 loss = sum(w * head_loss(loss_cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
                 loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
             if guided is not None:
-                loss = loss + cfg.refinement_weight * l1_loss(guided, disparity, mask)
+                loss = loss + cfg.refinement_weight * l1_loss(guided, disparity, mask, cfg.refinement_truncation)
 
         return StereoOutput(
             loss=loss,

@@ -232,10 +232,15 @@ def smooth_l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | N
     return _masked_mean(F.smooth_l1_loss(pred, gt, beta=beta, reduction="none"), valid)
 
 
-def l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean absolute error between disparities ``[B, H, W]`` over valid pixels."""
+def l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = None,
+            truncation: float = 0.0) -> torch.Tensor:
+    """Mean absolute error between disparities ``[B, H, W]`` over valid pixels; with ``truncation > 0`` each
+    pixel's error is capped there, ``min(|pred - gt|, truncation)``, so pixels off by more give no gradient."""
     gt = torch.where(torch.isfinite(gt), gt, torch.zeros_like(gt))
-    return _masked_mean((pred - gt).abs(), valid)
+    error = (pred - gt).abs()
+    if truncation > 0:
+        error = error.clamp(max=truncation)
+    return _masked_mean(error, valid)
 
 
 class LossSettings:
