@@ -21,6 +21,7 @@ LOSS_NAMES = ("sg", "smooth_l1", "l1", "ce", "laplacian_ce")
 INTERPOLATION_MODES = ("bilinear", "trilinear")
 SG_TARGET_MODES = ("sampled", "unbiased")
 REFINEMENT_MODES = ("none", "guided")
+REFINEMENT_LOSSES = ("l1", "smooth_l1")
 
 
 def _spec(name: Any) -> BackboneSpec:
@@ -129,15 +130,19 @@ class SGConfig(PretrainedConfig):
             `"none"`: the model's output is the network's own (the official architecture). `"guided"`: a small
             full-resolution network (:class:`sg_stereo.refinement.GuidedRefinement`) corrects that disparity with
             a residual, from the left image, the photometric error of the warped right image and the
-            distribution's std; it is supervised with L1 on the valid pixels, weighted by `refinement_weight`.
+            distribution's std; it is supervised on the valid pixels with `refinement_loss`, weighted by
+            `refinement_weight`.
         refinement_channels (`int`, defaults to 32):
             The width of the guided refinement's layers. `>= 1`.
         refinement_weight (`float`, defaults to 1.0):
-            Loss weight of the guided refinement's L1 term. `>= 0`.
+            Loss weight of the guided refinement's term. `>= 0`.
+        refinement_loss (`str`, defaults to `"l1"`):
+            The guided refinement's loss: `"l1"` or `"smooth_l1"` (Huber at 1 px: pixels that are already within a
+            pixel pull little, so the gradient comes from the pixels a correction can improve).
         refinement_truncation (`float`, defaults to 0.0):
-            Cap on each pixel's error in the guided refinement's L1 term, `min(|d - gt|, refinement_truncation)` px:
+            Cap on each pixel's error in the guided refinement's loss, `min(|d - gt|, refinement_truncation)` px:
             pixels off by more (gross mismatches, which a local correction cannot fix) give it no gradient.
-            `>= 0`; `0`: the plain L1.
+            `>= 0`; `0`: no cap.
         head_weights (`list[float]`, *optional*):
             Loss weight of every training head in the official order. Defaults to the backbone model's
             ``official_head_weights`` (e.g. PSMNet 0.5/0.7/1.0, GwcNet-g and MSNet 0.5/0.5/0.7/1.0).
@@ -180,6 +185,7 @@ class SGConfig(PretrainedConfig):
         refinement: str = "none",
         refinement_channels: int = 32,
         refinement_weight: float = 1.0,
+        refinement_loss: str = "l1",
         refinement_truncation: float = 0.0,
         **kwargs: Any,
     ) -> None:
@@ -204,6 +210,7 @@ class SGConfig(PretrainedConfig):
         self.refinement = refinement
         self.refinement_channels = refinement_channels
         self.refinement_weight = refinement_weight
+        self.refinement_loss = refinement_loss
         self.refinement_truncation = refinement_truncation
         self.validate()
         super().__init__(**kwargs)
@@ -280,6 +287,7 @@ class SGConfig(PretrainedConfig):
         self.refinement_weight = _number("refinement_weight", getattr(self, "refinement_weight", 1.0))
         if self.refinement_weight < 0:
             raise ValueError(f"SGConfig.refinement_weight must be >= 0, got {self.refinement_weight!r}")
+        self.refinement_loss = _choice("refinement_loss", getattr(self, "refinement_loss", "l1"), REFINEMENT_LOSSES)
         self.refinement_truncation = _number("refinement_truncation", getattr(self, "refinement_truncation", 0.0))
         if self.refinement_truncation < 0:
             raise ValueError(f"SGConfig.refinement_truncation must be >= 0, got {self.refinement_truncation!r}")

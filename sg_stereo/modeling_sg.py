@@ -17,7 +17,7 @@ from .backbones import BackboneOutput, get_backbone_class
 from .configuration_sg import SGConfig
 from .ops import moments, regress, regress_moments
 from .refinement import GuidedRefinement
-from .sampling_gaussian import LossSettings, head_loss, l1_loss, pixel_weights, valid_mask
+from .sampling_gaussian import LossSettings, head_loss, l1_loss, pixel_weights, refinement_loss, valid_mask
 
 
 @dataclass
@@ -231,7 +231,8 @@ class SGStereoModel(SGPreTrainedModel):
                 loss = sum(w * head_loss(loss_cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
                 loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
             if guided is not None:
-                loss = loss + cfg.refinement_weight * l1_loss(guided, disparity, mask, cfg.refinement_truncation)
+                loss = loss + cfg.refinement_weight * refinement_loss(guided, disparity, mask, cfg.refinement_loss,
+                                                                      cfg.refinement_truncation)
 
         return StereoOutput(
             loss=loss,

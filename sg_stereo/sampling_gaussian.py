@@ -226,6 +226,20 @@ def cross_entropy_loss(log_p: torch.Tensor, q: torch.Tensor, valid: torch.Tensor
     return _masked_mean(-(q * log_p).sum(dim=1), valid)
 
 
+def refinement_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None, kind: str,
+                    truncation: float = 0.0) -> torch.Tensor:
+    """The guided refinement's loss on disparities ``[B, H, W]`` over valid pixels: ``kind`` ``"l1"`` (``|e|``) or
+    ``"smooth_l1"`` (``e^2 / 2`` below 1 px, ``|e| - 1/2`` above, so pixels that are nearly right pull little);
+    with ``truncation > 0`` each pixel's error is first capped there, so pixels off by more give no gradient."""
+    if kind == "l1":
+        return l1_loss(pred, gt, valid, truncation)
+    gt = torch.where(torch.isfinite(gt), gt, torch.zeros_like(gt))
+    error = (pred - gt).abs()
+    if truncation > 0:
+        error = error.clamp(max=truncation)
+    return _masked_mean(torch.where(error < 1, 0.5 * error * error, error - 0.5), valid)
+
+
 def smooth_l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = None, beta: float = 1.0) -> torch.Tensor:
     """Smooth-L1 (Huber, ``beta``) between disparities ``[B, H, W]``, mean over valid pixels."""
     gt = torch.where(torch.isfinite(gt), gt, torch.zeros_like(gt))
