@@ -284,3 +284,24 @@ def test_the_smooth_l1_refinement_loss_is_huber_at_one_pixel_capped_at_the_trunc
                          torch.nn.functional.smooth_l1_loss(pred[valid], gt[valid]))
     with pytest.raises(ValueError, match="refinement_loss must be one of"):
         _config(refinement_loss="l2")
+
+
+def test_refinement_lr_gives_the_refinement_its_own_group_on_the_common_schedule(tmp_path, small_set):
+    from sg_stereo.training.schedules import build_scheduler
+
+    cfg = _tiny(tmp_path / "out", small_set, refinement="guided", refinement_lr=1e-3, lr=1e-4)
+    cfg.validate()
+    model = SGStereoModel(cfg.sg_config())
+    optimizer = build_optimizer(cfg, model)
+    groups = {len(g["params"]): g["lr"] for g in optimizer.param_groups}
+    assert groups[len(list(model.refinement.parameters()))] == 1e-3
+    assert sorted(g["lr"] for g in optimizer.param_groups) == [1e-4, 1e-3]
+    scheduler = build_scheduler(optimizer, "cosine:2", 1e-4, 10, 5)
+    optimizer.step()
+    scheduler.step()
+    low, high = sorted(g["lr"] for g in optimizer.param_groups)
+    assert high == pytest.approx(10 * low)  # one factor for both groups
+    with pytest.raises(ValueError, match="refinement_lr"):
+        _tiny(tmp_path / "out", small_set, refinement_lr=1e-3).validate()
+    with pytest.raises(ValueError, match="refinement_lr"):
+        _tiny(tmp_path / "out", small_set, refinement="guided", refinement_lr=0.0).validate()

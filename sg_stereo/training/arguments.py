@@ -66,6 +66,9 @@ RUN_MODEL_FIELDS = [
     ("freeze_backbone", bool, field(default=False, metadata=_help(
         "train the guided refinement alone (needs refinement guided): the network's weights stay as init_from "
         "gave them, in eval mode, and the loss is the refinement's L1 term"))),
+    ("refinement_lr", Optional[float], field(default=None, metadata=_help(
+        "peak learning rate of the guided refinement's parameters, on the same schedule (default: lr); a fresh "
+        "refinement trained with an already trained network wants more than the network's small fine-tuning lr"))),
     ("head_init_scale", Optional[float], field(default=None, metadata=_help(
         "fresh models only: multiply the initial weights of the layers that produce the logits (the one-channel "
         "classifier convolutions) by this factor and zero their biases, so that training starts from wide, "
@@ -134,6 +137,10 @@ def _validate_model(self) -> None:
         raise ValueError(f"{g}.sigma_start and sigma_schedule_steps must be set together")
     if self.head_init_scale is not None and not (self.head_init_scale >= 0 and math.isfinite(self.head_init_scale)):
         _fail(g, "head_init_scale", "must be a finite number >= 0", self.head_init_scale)
+    if self.refinement_lr is not None and not (self.refinement_lr > 0 and math.isfinite(self.refinement_lr)):
+        _fail(g, "refinement_lr", "must be a finite number > 0", self.refinement_lr)
+    if self.refinement_lr is not None and getattr(self, "refinement", "none") == "none":
+        raise ValueError(f"{g}.refinement_lr is set but the model has no refinement: set refinement to 'guided'")
     if self.freeze_backbone and getattr(self, "refinement", "none") == "none":
         raise ValueError(f"{g}.freeze_backbone trains the guided refinement alone: set refinement to 'guided'")
     self_supervised_settings(self)  # raises on a bad weight

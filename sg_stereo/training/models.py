@@ -93,6 +93,12 @@ def scale_logit_layers(model: torch.nn.Module, scale: float) -> list[str]:
 def build_optimizer(cfg: TrainingConfig, model: torch.nn.Module) -> torch.optim.Optimizer:
     opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
     trainable = [p for p in model.parameters() if p.requires_grad]  # freeze_backbone: the refinement's only
+    refinement = getattr(model, "refinement", None)
+    if cfg.refinement_lr is not None and refinement is not None:  # its own group; the schedule scales both
+        own = {id(p) for p in refinement.parameters()}
+        trainable = [{"params": [p for p in trainable if id(p) not in own]},
+                     {"params": [p for p in trainable if id(p) in own], "lr": cfg.refinement_lr}]
+        trainable = [g for g in trainable if g["params"]]
     return opt_cls(trainable, lr=cfg.lr, betas=(cfg.adam_beta1, cfg.adam_beta2), eps=cfg.adam_eps,
                    weight_decay=cfg.weight_decay)
 
