@@ -37,6 +37,10 @@
 #    64-pair 18.96 px / 43.34 % bad-2, 96 px set 4.48 / 21.07, worse than the ninth run on every overall number, so
 #    edge_weight stays at its default 1; on a CPU with native bf16, --mixed_precision bf16 runs the recipe's step in
 #    0.61x the time with the same curve (docs/learning_curves.md);
+#  - runs eleven to fourteen added refinement: guided (a full-resolution refinement from the left image); it learned no
+#    correction, alone on the frozen network (2500 steps) or trained with it (600 steps), so it is not in the recipe; in
+#    the fourteenth its capped smooth-L1 (8 px) trained the network instead: bad-2 41.79 -> 37.44 % on 64 pairs, 19.73 ->
+#    16.16 % on the 96 px set, but EPE 18.99 -> 19.68 px from the far errors, so not shipped (docs/learning_curves.md);
 #  - each session resumes it with --resume latest, or restarts from the newest shipped weights with
 #    init_from and a fresh schedule.
 # Run: python scripts/train.py --config configs/cpu_recipe-192_gwcnet-g.yaml

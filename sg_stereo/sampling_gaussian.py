@@ -231,12 +231,9 @@ def refinement_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | 
     """The guided refinement's loss on disparities ``[B, H, W]`` over valid pixels: ``kind`` ``"l1"`` (``|e|``) or
     ``"smooth_l1"`` (``e^2 / 2`` below 1 px, ``|e| - 1/2`` above, so pixels that are nearly right pull little);
     with ``truncation > 0`` each pixel's error is first capped there, so pixels off by more give no gradient."""
+    error = _capped_error(pred, gt, truncation)
     if kind == "l1":
-        return l1_loss(pred, gt, valid, truncation)
-    gt = torch.where(torch.isfinite(gt), gt, torch.zeros_like(gt))
-    error = (pred - gt).abs()
-    if truncation > 0:
-        error = error.clamp(max=truncation)
+        return _masked_mean(error, valid)
     return _masked_mean(torch.where(error < 1, 0.5 * error * error, error - 0.5), valid)
 
 
@@ -250,11 +247,14 @@ def l1_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None = N
             truncation: float = 0.0) -> torch.Tensor:
     """Mean absolute error between disparities ``[B, H, W]`` over valid pixels; with ``truncation > 0`` each
     pixel's error is capped there, ``min(|pred - gt|, truncation)``, so pixels off by more give no gradient."""
+    return _masked_mean(_capped_error(pred, gt, truncation), valid)
+
+
+def _capped_error(pred: torch.Tensor, gt: torch.Tensor, truncation: float = 0.0) -> torch.Tensor:
+    """``|pred - gt|`` per pixel (non-finite ground truth read as 0: the mask drops it), capped at ``truncation`` when > 0."""
     gt = torch.where(torch.isfinite(gt), gt, torch.zeros_like(gt))
     error = (pred - gt).abs()
-    if truncation > 0:
-        error = error.clamp(max=truncation)
-    return _masked_mean(error, valid)
+    return error.clamp(max=truncation) if truncation > 0 else error
 
 
 class LossSettings:

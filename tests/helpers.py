@@ -210,3 +210,24 @@ def planted_predictor(planted: dict, config):
             return out
 
     return PlantedPredictor()
+
+
+def write_small_synthetic_set(path: Path) -> Path:
+    """Six 48x96 training pairs and two held-out ones up to 32 px (generator 2, final pass), for tiny runs."""
+    from sg_stereo.data import generate_synthetic_sceneflow
+
+    generate_synthetic_sceneflow(path, num_pairs=6, num_test=2, height=48, width=96, max_disp=32, seed=4,
+                                 passes=("finalpass",), progress=False, workers=1)
+    return path
+
+
+def tiny_training_config(output_dir: Path, data_root: Path, **overrides):
+    """A 2-step GwcNet-g run (range 32, 32x64 crops, one thread) on :func:`write_small_synthetic_set`'s pairs."""
+    from sg_stereo.training import TrainingConfig
+
+    values = dict(backbone="gwcnet-g", dataset="synthetic", data_root=str(data_root), max_disp=32, synthetic_max_disp=32,
+                  crop_size=(32, 64), batch_size=2, max_steps=2, lr=1e-3, output_dir=str(output_dir),
+                  checkpoint_every="0", logging_every=1, progress_bar=False, report_to="jsonl", num_workers=0, seed=7,
+                  threads=1)
+    values.update(overrides)
+    return TrainingConfig(**values)

@@ -10,11 +10,12 @@ import pytest
 import torch
 
 from sg_stereo import SGConfig, SGStereoModel, StereoPredictor
-from sg_stereo.data import generate_synthetic_sceneflow
 from sg_stereo.refinement import GuidedRefinement, warp_right
 from sg_stereo.sampling_gaussian import l1_loss
 from sg_stereo.training import TrainingConfig, train
 from sg_stereo.training.models import build_model, build_optimizer
+
+from helpers import tiny_training_config, write_small_synthetic_set
 
 pytestmark = pytest.mark.usefixtures("single_thread")
 
@@ -191,19 +192,11 @@ def test_the_refinement_inputs_are_scaled_by_the_range():
 # ------------------------------------------------------------------------------------------- training
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory):
-    path = tmp_path_factory.mktemp("synthetic") / "small"
-    generate_synthetic_sceneflow(path, num_pairs=6, num_test=2, height=48, width=96, max_disp=32, seed=4,
-                                 passes=("finalpass",), progress=False, workers=1)
-    return path
+    return write_small_synthetic_set(tmp_path_factory.mktemp("synthetic") / "small")
 
 
 def _tiny(output_dir, data_root, **overrides) -> TrainingConfig:
-    values = dict(backbone="gwcnet-g", dataset="synthetic", data_root=str(data_root), max_disp=32, synthetic_max_disp=32,
-                  crop_size=(32, 64), batch_size=2, max_steps=3, lr=1e-2, output_dir=str(output_dir),
-                  checkpoint_every="0", logging_every=1, progress_bar=False, report_to="jsonl", num_workers=0, seed=7,
-                  threads=1)
-    values.update(overrides)
-    return TrainingConfig(**values)
+    return tiny_training_config(output_dir, data_root, **{"max_steps": 3, "lr": 1e-2, **overrides})
 
 
 def test_init_from_a_plain_model_keeps_its_network_and_starts_a_fresh_refinement(tmp_path, small_set):

@@ -11,30 +11,22 @@ import pytest
 import torch
 
 from sg_stereo import SGConfig, SGStereoModel
-from sg_stereo.data import generate_synthetic_sceneflow
 from sg_stereo.evaluation import constant_prediction, median_disparity
-from sg_stereo.training import TrainingConfig, train
+from sg_stereo.training import train
 from sg_stereo.training.models import logit_layers, scale_logit_layers
 from sg_stereo.training.schedules import sigma_at
+
+from helpers import tiny_training_config, write_small_synthetic_set
 
 pytestmark = pytest.mark.usefixtures("single_thread")  # small runs: one thread, restored after the module
 
 
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory):
-    path = tmp_path_factory.mktemp("synthetic") / "small"
-    generate_synthetic_sceneflow(path, num_pairs=6, num_test=2, height=48, width=96, max_disp=32, seed=4,
-                                 passes=("finalpass",), progress=False, workers=1)
-    return path
+    return write_small_synthetic_set(tmp_path_factory.mktemp("synthetic") / "small")
 
 
-def tiny(output_dir: Path, data_root: Path, **overrides) -> TrainingConfig:
-    values = dict(backbone="gwcnet-g", dataset="synthetic", data_root=str(data_root), max_disp=32, synthetic_max_disp=32,
-                  crop_size=(32, 64), batch_size=2, max_steps=2, lr=1e-3, output_dir=str(output_dir),
-                  checkpoint_every="0", logging_every=1, progress_bar=False, report_to="jsonl", num_workers=0, seed=7,
-                  threads=1)
-    values.update(overrides)
-    return TrainingConfig(**values)
+tiny = tiny_training_config
 
 
 def step_losses(output_dir: Path) -> dict[int, float]:
