@@ -50,10 +50,11 @@ def _integer(field: str, value: Any) -> int:
 
 
 #: The loss fields: what a training step may set for itself (:class:`sg_stereo.sampling_gaussian.LossSettings`).
-LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target", "disparity_weight", "edge_weight")
+LOSS_FIELDS = ("loss", "sigma", "sg_lambda", "laplace_b", "sg_target", "disparity_weight", "edge_weight",
+               "final_capped_weight", "final_capped_truncation")
 
 #: The numeric loss fields that may be 0 (the others must be > 0).
-_NON_NEGATIVE_LOSS_FIELDS = ("sg_lambda", "disparity_weight")
+_NON_NEGATIVE_LOSS_FIELDS = ("sg_lambda", "disparity_weight", "final_capped_weight")
 
 
 def check_loss_fields(**fields: Any) -> dict[str, Any]:
@@ -126,6 +127,14 @@ class SGConfig(PretrainedConfig):
             4 px (one quarter-resolution cell) of a jump of more than 2 px to a 4-neighbour or of a pixel without
             valid ground truth (:func:`sg_stereo.metrics.edge_regions` on the valid pixels). Every head's loss is
             then the weighted mean over the valid pixels. `> 0`; `1` is the paper's unweighted mean.
+        final_capped_weight (`float`, defaults to 0.0):
+            Weight of a smooth-L1 term (Huber at 1 px) on the network's final disparity only (the last head, or
+            IGEV's last iteration; before any guided refinement), with each pixel's error capped at
+            `final_capped_truncation`: `loss += final_capped_weight * mean(huber(min(|d - gt|, cap)))`. It charges
+            the pixels a few px off (at depth edges, the sub-pixel interior) and gives no gradient to the gross
+            mismatches beyond the cap, which `disparity_weight` keeps charging. `>= 0`; `0` is the paper's loss.
+        final_capped_truncation (`float`, defaults to 8.0):
+            The cap of `final_capped_weight`'s term, in px. `> 0`.
         refinement (`str`, defaults to `"none"`):
             `"none"`: the model's output is the network's own (the official architecture). `"guided"`: a small
             full-resolution network (:class:`sg_stereo.refinement.GuidedRefinement`) corrects that disparity with
@@ -181,6 +190,8 @@ class SGConfig(PretrainedConfig):
         igev_freeze_bn: bool = True,
         sg_target: str = "sampled",
         disparity_weight: float = 0.0,
+        final_capped_weight: float = 0.0,
+        final_capped_truncation: float = 8.0,
         edge_weight: float = 1.0,
         refinement: str = "none",
         refinement_channels: int = 32,
@@ -206,6 +217,8 @@ class SGConfig(PretrainedConfig):
         self.igev_freeze_bn = igev_freeze_bn
         self.sg_target = sg_target
         self.disparity_weight = disparity_weight
+        self.final_capped_weight = final_capped_weight
+        self.final_capped_truncation = final_capped_truncation
         self.edge_weight = edge_weight
         self.refinement = refinement
         self.refinement_channels = refinement_channels
@@ -249,7 +262,9 @@ class SGConfig(PretrainedConfig):
         checked = check_loss_fields(loss=self.loss, sigma=self.sigma, sg_lambda=self.sg_lambda,
                                     laplace_b=self.laplace_b, sg_target=getattr(self, "sg_target", "sampled"),
                                     disparity_weight=getattr(self, "disparity_weight", 0.0),
-                                    edge_weight=getattr(self, "edge_weight", 1.0))
+                                    edge_weight=getattr(self, "edge_weight", 1.0),
+                                    final_capped_weight=getattr(self, "final_capped_weight", 0.0),
+                                    final_capped_truncation=getattr(self, "final_capped_truncation", 8.0))
         for name, value in checked.items():
             setattr(self, name, value)
         weights = facts.official_head_weights if self.head_weights is None else self.head_weights

@@ -136,6 +136,9 @@ def render_model_card(
         "head_weights": list(config.head_weights), "num_bins": config.num_bins,
         "input_multiple": config.input_multiple, "normalization": config.normalization,
         "refinement": getattr(config, "refinement", "none"), "refinement_channels": getattr(config, "refinement_channels", 32),
+        "disparity_weight": getattr(config, "disparity_weight", 0.0), "edge_weight": getattr(config, "edge_weight", 1.0),
+        "final_capped_weight": getattr(config, "final_capped_weight", 0.0),
+        "final_capped_truncation": getattr(config, "final_capped_truncation", 8.0),
     }
     template_kwargs = dict(
         model_name=model_name, repo_id=repo_id or model_name, backbone_title=get_spec(config.backbone).title,

@@ -17,7 +17,7 @@ from .backbones import BackboneOutput, get_backbone_class
 from .configuration_sg import SGConfig
 from .ops import moments, regress, regress_moments
 from .refinement import GuidedRefinement
-from .sampling_gaussian import LossSettings, head_loss, l1_loss, pixel_weights, refinement_loss, valid_mask
+from .sampling_gaussian import LossSettings, capped_disparity_loss, head_loss, l1_loss, pixel_weights, valid_mask
 
 
 @dataclass
@@ -208,7 +208,7 @@ class SGStereoModel(SGPreTrainedModel):
         own = list(out.own_disparities or [None] * len(heads))
         refinements, refinement_weights = list(out.refinements or ()), list(out.refinement_weights or ())
         disparities = [d if d is not None else h.disparity for h, d in zip(heads, own)] + refinements
-        final = out.final_disparity(heads[-1].disparity)
+        final = network_final = out.final_disparity(heads[-1].disparity)
         guided = None
         if cfg.refinement == "guided":
             _, spread = moments(heads[-1].probability, heads[-1].bin_values)
@@ -230,9 +230,12 @@ class SGStereoModel(SGPreTrainedModel):
                     raise ValueError(f"config.head_weights has {len(weights)} entries for {len(heads)} heads")
                 loss = sum(w * head_loss(loss_cfg, h, disparity, mask, d) for w, h, d in zip(weights, heads, own))
                 loss = loss + sum(w * l1_loss(d, disparity, mask) for w, d in zip(refinement_weights, refinements))
+                if loss_cfg.final_capped_weight:  # the network's own final disparity, before any guided refinement
+                    loss = loss + loss_cfg.final_capped_weight * capped_disparity_loss(
+                        network_final, disparity, mask, "smooth_l1", loss_cfg.final_capped_truncation)
             if guided is not None:
-                loss = loss + cfg.refinement_weight * refinement_loss(guided, disparity, mask, cfg.refinement_loss,
-                                                                      cfg.refinement_truncation)
+                loss = loss + cfg.refinement_weight * capped_disparity_loss(guided, disparity, mask, cfg.refinement_loss,
+                                                                            cfg.refinement_truncation)
 
         return StereoOutput(
             loss=loss,

@@ -226,11 +226,12 @@ def cross_entropy_loss(log_p: torch.Tensor, q: torch.Tensor, valid: torch.Tensor
     return _masked_mean(-(q * log_p).sum(dim=1), valid)
 
 
-def refinement_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None, kind: str,
-                    truncation: float = 0.0) -> torch.Tensor:
-    """The guided refinement's loss on disparities ``[B, H, W]`` over valid pixels: ``kind`` ``"l1"`` (``|e|``) or
-    ``"smooth_l1"`` (``e^2 / 2`` below 1 px, ``|e| - 1/2`` above, so pixels that are nearly right pull little);
-    with ``truncation > 0`` each pixel's error is first capped there, so pixels off by more give no gradient."""
+def capped_disparity_loss(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor | None, kind: str,
+                          truncation: float = 0.0) -> torch.Tensor:
+    """A disparity loss on ``[B, H, W]`` over valid pixels (the guided refinement's, and the final head's capped
+    term): ``kind`` ``"l1"`` (``|e|``) or ``"smooth_l1"`` (``e^2 / 2`` below 1 px, ``|e| - 1/2`` above, so pixels
+    that are nearly right pull little); with ``truncation > 0`` each pixel's error is first capped there, so
+    pixels off by more give no gradient."""
     error = _capped_error(pred, gt, truncation)
     if kind == "l1":
         return _masked_mean(error, valid)

@@ -263,17 +263,17 @@ def test_the_truncated_l1_caps_each_pixels_error_and_drops_its_gradient():
 
 
 def test_the_smooth_l1_refinement_loss_is_huber_at_one_pixel_capped_at_the_truncation():
-    from sg_stereo.sampling_gaussian import refinement_loss
+    from sg_stereo.sampling_gaussian import capped_disparity_loss
 
     pred = torch.tensor([[[0.5, 3.0, 20.0, 7.0]]], requires_grad=True)
     gt = torch.zeros(1, 1, 4)
     valid = torch.tensor([[[True, True, True, False]]])
-    loss = refinement_loss(pred, gt, valid, "smooth_l1", truncation=5.0)
+    loss = capped_disparity_loss(pred, gt, valid, "smooth_l1", truncation=5.0)
     assert torch.isclose(loss, torch.tensor((0.125 + 2.5 + 4.5) / 3))
     loss.backward()
     assert torch.allclose(pred.grad[0, 0], torch.tensor([0.5, 1.0, 0.0, 0.0]) / 3)
-    assert torch.isclose(refinement_loss(pred, gt, valid, "l1"), torch.tensor(23.5 / 3))
-    assert torch.isclose(refinement_loss(pred, gt, valid, "smooth_l1"),
+    assert torch.isclose(capped_disparity_loss(pred, gt, valid, "l1"), torch.tensor(23.5 / 3))
+    assert torch.isclose(capped_disparity_loss(pred, gt, valid, "smooth_l1"),
                          torch.nn.functional.smooth_l1_loss(pred[valid], gt[valid]))
     with pytest.raises(ValueError, match="refinement_loss must be one of"):
         _config(refinement_loss="l2")
