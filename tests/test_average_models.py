@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -11,15 +10,14 @@ import torch
 
 from sg_stereo import SGConfig, SGStereoModel
 
+from helpers import load_module
+
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
 def average():
-    spec = importlib.util.spec_from_file_location("average_models", REPO / "scripts" / "average_models.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_module(REPO / "scripts" / "average_models.py", "average_models")
 
 
 def _model(root: Path, name: str, seed: int, **overrides) -> Path:

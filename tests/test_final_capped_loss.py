@@ -26,6 +26,14 @@ def _pair(h: int = 32, w: int = 64, seed: int = 0):
     return left, right, gt
 
 
+def _with_plain_twin(**overrides) -> tuple[SGStereoModel, SGStereoModel]:
+    """A model with the term (in eval mode) and one without it that holds the same weights."""
+    model = SGStereoModel(_config(**overrides)).eval()
+    plain = SGStereoModel(_config()).eval()
+    plain.load_state_dict(model.state_dict())
+    return model, plain
+
+
 def _capped_huber(d: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, cap: float) -> torch.Tensor:
     """Written out by hand: min(|d - gt|, cap), then Huber at 1 px, mean over the mask."""
     e = (d - gt).abs().clamp(max=cap)
@@ -36,9 +44,7 @@ def _capped_huber(d: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, cap: fl
 def test_the_term_is_the_weighted_capped_huber_of_the_final_disparity():
     torch.manual_seed(0)
     left, right, gt = _pair()
-    model = SGStereoModel(_config(final_capped_weight=0.7, final_capped_truncation=3.0)).eval()
-    plain = SGStereoModel(_config()).eval()
-    plain.load_state_dict(model.state_dict())
+    model, plain = _with_plain_twin(final_capped_weight=0.7, final_capped_truncation=3.0)
     with torch.no_grad():
         out = model(left, right, disparity=gt)
         base = plain(left, right, disparity=gt)
@@ -57,9 +63,7 @@ def test_the_term_is_the_weighted_capped_huber_of_the_final_disparity():
 def test_pixels_beyond_the_cap_give_the_network_no_gradient_from_it():
     torch.manual_seed(0)
     left, right, _ = _pair()
-    model = SGStereoModel(_config(final_capped_weight=1.0, final_capped_truncation=2.0)).eval()
-    plain = SGStereoModel(_config()).eval()
-    plain.load_state_dict(model.state_dict())
+    model, plain = _with_plain_twin(final_capped_weight=1.0, final_capped_truncation=2.0)
     d = model(left, right).disparity.detach()
     # ground truth 5 px from the output at every pixel, beyond the cap: the term is constant and adds no gradient
     gt_far = torch.where(d + 5.0 < 31.0, d + 5.0, d - 5.0)
