@@ -61,20 +61,30 @@ def test_the_term_is_the_weighted_capped_huber_of_the_final_disparity():
 
 
 def test_pixels_beyond_the_cap_give_the_network_no_gradient_from_it():
+    """In train mode (BatchNorm on the batch: a random network's eval-mode softmax is saturated, so every
+    gradient would vanish and the check would hold for any loss)."""
     torch.manual_seed(0)
     left, right, _ = _pair()
     model, plain = _with_plain_twin(final_capped_weight=1.0, final_capped_truncation=2.0)
-    d = model(left, right).disparity.detach()
+    model.train(), plain.train()
+    with torch.no_grad():
+        d = model(left, right).disparity
     # ground truth 5 px from the output at every pixel, beyond the cap: the term is constant and adds no gradient
     gt_far = torch.where(d + 5.0 < 31.0, d + 5.0, d - 5.0)
     valid = (gt_far > 0.5) & (gt_far < 31.0)
-    grads = []
-    for m in (model, plain):
-        m.zero_grad()
-        m(left, right, disparity=gt_far, valid=valid).loss.backward()
-        grads.append(torch.cat([p.grad.flatten() for p in m.parameters() if p.grad is not None]))
     assert valid.sum() > 500  # not vacuous: a fifth of the pixels (a random network reads much of the extended range)
-    assert torch.allclose(grads[0], grads[1], atol=1e-6)
+
+    def gradients(m, **settings):
+        m.zero_grad()
+        m(left, right, disparity=gt_far, valid=valid, loss_settings=settings or None).loss.backward()
+        return torch.cat([p.grad.flatten() for p in m.parameters() if p.grad is not None])
+
+    capped, without = gradients(model), gradients(plain)
+    assert without.abs().max() > 0.1  # the heads' losses do reach the weights
+    assert torch.allclose(capped, without, rtol=0.0, atol=1e-6)
+    # the control: a cap above the 5 px error, and the same pixels pull on the weights
+    inside = gradients(model, final_capped_truncation=10.0)
+    assert (inside - without).abs().max() > 1.0
 
 
 def test_with_a_guided_refinement_the_term_is_on_the_networks_disparity():
