@@ -27,6 +27,20 @@ path: a start inside the repository, or inside the folder above ``--dest``, is w
 (``pretrained/sg-stereo-synthetic``); any other absolute path (an exported checkpoint kept outside git) must be
 named with ``--init-label TEXT`` (e.g. "the seventh 192 px run, step 600"), or nothing is shipped. The copied
 ``motorcycle.json`` names the shipped folder (``pretrained/<name>``) as its model, not the run folder it scored.
+
+A weight average (a ``scripts/average_models.py`` output: ``config.json``, ``model.safetensors``, ``average.json``)
+ships the same way, with the same report options:
+
+    python scripts/ship_model.py outputs/mid --motorcycle-json motorcycle.json --held-out-json held_out_192.json \
+        --label pretrained/sg-stereo-synthetic="the model shipped before" --label outputs/run15=run 15 ...
+
+Its card is written here: in place of a run's training section, a table of the averaged models (the name each gets,
+its weight, steps, training minutes, seed, learning rate and loss settings) and the runs they come from; its
+``eval_results.json`` holds the first held-out set's errors of the average and the training time behind it, each
+run counted once (a run and its exported steps are one run) and the start they share once. Every averaged model must
+still exist with its ``config.json`` and ``eval_results.json``; one outside the repository needs a ``--label``.
+``average.json`` is shipped with the models under those names; ``--command`` is then the fine-tunes' training
+command (the table gives each one's loss settings and seed), and ``--init-label`` does not apply.
 """
 
 from __future__ import annotations
@@ -46,6 +60,8 @@ if str(REPO) not in sys.path:
 from sg_stereo.pretrained import DEFAULT_MODEL_NAME  # noqa: E402
 
 FILES = ("config.json", "model.safetensors", "README.md", "training_config.json", "eval_results.json")
+#: what a ``scripts/average_models.py`` output holds
+AVERAGE_FILES = ("config.json", "model.safetensors", "average.json")
 LIMIT_BYTES = 30 * 2**20
 
 
@@ -72,28 +88,63 @@ def training_section(run: Path, command: str, provenance: Optional[str] = None) 
     return "\n".join(lines + [""])
 
 
-def _ancestor_seconds(model: Path, seen: frozenset = frozenset()) -> float:
-    """Training seconds in ``model`` (a run folder or an exported / shipped model with an ``eval_results.json``):
-    its ``accumulated_train_seconds`` where it records one; else its own ``train_seconds`` plus, followed
-    through its ``training_config.json``'s ``init_from``, those of the model it started from (an exported
-    checkpoint records only its own run's time). 0 where nothing is recorded."""
+def _run_key(model: Path):
+    """The training run that ``model``'s recorded seconds belong to. A run's folder and its exported steps carry the
+    same log up to their step, so the first record of ``logs/train_log.jsonl`` (the run's start, with its time) names
+    the run; a model without a log is its own run."""
+    log = model / "logs" / "train_log.jsonl"
+    if log.is_file():
+        with log.open() as f:
+            first = f.readline().strip()
+        if first:
+            record = json.loads(first)
+            if record.get("event") == "start" and record.get("time") is not None:
+                return ("run started at", float(record["time"]))
+    return model.resolve()
+
+
+def _merge(*parts: dict) -> dict:
+    """Per-run seconds of several models: a run reached twice (a run and its exported step) counts its larger figure."""
+    merged: dict = {}
+    for part in parts:
+        for key, seconds in part.items():
+            merged[key] = max(merged.get(key, 0.0), seconds)
+    return merged
+
+
+def training_contributions(model: Path, seen: frozenset = frozenset(), root: Path = REPO) -> dict[Path, float]:
+    """The training seconds behind ``model`` (a run folder, an exported checkpoint or a shipped model with an
+    ``eval_results.json``), by run: a model that records ``accumulated_train_seconds`` is one entry with that total;
+    any other adds its own ``train_seconds`` (under :func:`_run_key`) to those of the model its ``init_from`` names.
+    Empty where nothing is recorded; a cycle of starts stops where it closes. A relative ``init_from`` is read
+    against the working directory, else ``root`` (the folder that holds ``pretrained/``)."""
     results = model / "eval_results.json"
     if not results.is_file() or model.resolve() in seen:
-        return 0.0
+        return {}
     r = json.loads(results.read_text())
     if r.get("accumulated_train_seconds") is not None:
-        return float(r["accumulated_train_seconds"])
-    return float(r.get("train_seconds") or 0.0) + _init_seconds(model, seen | {model.resolve()})
+        return {model.resolve(): float(r["accumulated_train_seconds"])}
+    own = {_run_key(model): float(r.get("train_seconds") or 0.0)}
+    return _merge(own, _init_contributions(model, seen | {model.resolve()}, root))
+
+
+def _resolve(path: str, root: Path = REPO) -> Path:
+    """A model path as a tool recorded it: absolute as it is; relative to the working directory if it exists there,
+    else to ``root`` (the folder that holds ``pretrained/``: the repository)."""
+    p = Path(path)
+    return p if p.is_absolute() or p.exists() else root / p
+
+
+def _init_contributions(model: Path, seen: frozenset = frozenset(), root: Path = REPO) -> dict[Path, float]:
+    """:func:`training_contributions` of the model ``model``'s run started from (its ``init_from``), empty without one."""
+    cfg = model / "training_config.json"
+    init = json.loads(cfg.read_text()).get("init_from") if cfg.is_file() else None
+    return training_contributions(_resolve(init, root), seen, root) if init else {}
 
 
 def _init_seconds(model: Path, seen: frozenset = frozenset()) -> float:
     """Training seconds of the model ``model``'s run started from (its ``init_from``), 0 without one."""
-    cfg = model / "training_config.json"
-    init = json.loads(cfg.read_text()).get("init_from") if cfg.is_file() else None
-    if not init:
-        return 0.0
-    src = Path(init) if Path(init).is_absolute() else REPO / init
-    return _ancestor_seconds(src, seen)
+    return sum(_init_contributions(model, seen).values())
 
 
 def accumulated_seconds(run: Path) -> tuple[float, float]:
@@ -212,36 +263,133 @@ def motorcycle_section(report: dict, candidates: Optional[int] = None) -> str:
     return "\n".join(text)
 
 
-def portable_init(init_from: Optional[str], dest: Path, label: Optional[str] = None) -> Optional[str]:
-    """How the shipped copy names the model its run started from: ``label`` if given; a relative path or a Hub
-    id as it is; an absolute path inside the repository or inside the folder above ``dest``, relative to that
-    folder. Raises ``ValueError`` for any other absolute path (a machine path the card must not carry)."""
-    if label:
-        return label
-    if not init_from or not Path(init_from).is_absolute():
-        return init_from
-    path = Path(init_from).resolve()
+def portable_name(path: Optional[str], dest: Path) -> Optional[str]:
+    """``path`` as the shipped copy may name it: a relative path or a Hub id as it is; an absolute path inside the
+    repository or inside the folder above ``dest``, relative to that folder; ``None`` for any other absolute path
+    (a machine path the card must not carry)."""
+    if not path or not Path(path).is_absolute():
+        return path
+    resolved = Path(path).resolve()
     for root in (REPO, dest.resolve().parent):
         try:
-            return path.relative_to(root.resolve()).as_posix()
+            return resolved.relative_to(root.resolve()).as_posix()
         except ValueError:
             continue
-    raise ValueError(f"the run started from {init_from}, outside the repository: name that start with --init-label TEXT "
-                     "(the shipped card and training_config.json must not carry a machine path)")
+    return None
+
+
+def portable_init(init_from: Optional[str], dest: Path, label: Optional[str] = None) -> Optional[str]:
+    """How the shipped copy names the model its run started from: ``label`` if given, else :func:`portable_name`.
+    Raises ``ValueError`` for an absolute path outside the repository."""
+    if label:
+        return label
+    name = portable_name(init_from, dest)
+    if init_from and name is None:
+        raise ValueError(f"the run started from {init_from}, outside the repository: name that start with --init-label TEXT "
+                         "(the shipped card and training_config.json must not carry a machine path)")
+    return name
+
+
+def read_average(avg: Path, labels: dict[str, str], dest: Path) -> dict:
+    """What the card says of a ``scripts/average_models.py`` output: each averaged model (its name in the card, its
+    weight, steps, training seconds, seed, learning rate and loss settings) and the training time behind them all.
+
+    Every averaged model must still exist with its ``config.json`` and ``eval_results.json``, and be named without a
+    machine path (``--label PATH=TEXT`` where it lies outside the repository); ``ValueError`` otherwise. The time
+    counts each training run once (a run and its exported step are one run) and the start they share once."""
+    record = json.loads((avg / "average.json").read_text())
+    models, weights = record.get("models") or [], record.get("weights") or []
+    if not models or len(models) != len(weights):
+        raise ValueError(f"{avg / 'average.json'} names {len(models)} models and {len(weights)} weights")
+    root = dest.resolve().parent
+    ingredients = []
+    for path, weight in zip(models, weights):
+        model = _resolve(path, root)
+        for f in ("config.json", "eval_results.json"):
+            if not (model / f).is_file():
+                raise ValueError(f"the averaged model {path} has no {f}: its training time and settings cannot be stated")
+        name = labels.get(path.rstrip("/")) or labels.get(str(model.resolve())) or portable_name(path, dest)
+        if name is None:
+            raise ValueError(f"the averaged model {path} lies outside the repository: name it with --label {path}=TEXT "
+                             "(the shipped card must not carry a machine path)")
+        results = json.loads((model / "eval_results.json").read_text())
+        cfg = model / "training_config.json"
+        training = json.loads(cfg.read_text()) if cfg.is_file() else {}
+        ingredients.append({"name": name, "weight": float(weight), "model": model,
+                            "accumulated": results.get("accumulated_train_seconds"), "step": results.get("step"),
+                            "seconds": float(results.get("train_seconds") or 0.0), "seed": training.get("seed"),
+                            "lr": training.get("lr"), "config": json.loads((model / "config.json").read_text())})
+    contributions = _merge(*(training_contributions(i["model"], root=root) for i in ingredients))
+    runs: dict = {}  # each run's longest-trained model: the run's own folder where it is averaged too
+    for i in ingredients:
+        if i["accumulated"] is None:
+            key = _run_key(i["model"])
+            if key not in runs or i["seconds"] > runs[key]["seconds"]:
+                runs[key] = i
+    walls = []
+    for i in runs.values():
+        log = i["model"] / "logs" / "train_log.jsonl"
+        ends = [json.loads(line) for line in log.read_text().splitlines() if '"end"' in line] if log.is_file() else []
+        walls.append(ends[-1].get("wall_seconds") if ends else None)
+    return {"record": record, "ingredients": ingredients, "runs": len(runs),
+            "own": sum(contributions.get(r, 0.0) for r in runs), "total": sum(contributions.values()),
+            "wall": sum(walls) if walls and None not in walls else None}
+
+
+def _loss_cells(config: dict) -> list[str]:
+    capped = config.get("final_capped_weight") or 0.0
+    return [f"{config.get('disparity_weight') or 0.0:g}",
+            f"{capped:g} (cap {config.get('final_capped_truncation', 8.0):g} px)" if capped else "off",
+            config.get("refinement") or "none"]
+
+
+def average_section(average: dict, provenance: Optional[str] = None, command: Optional[str] = None) -> str:
+    """The card's "How this model was made" for an average: the command, one row per averaged model, the training
+    command of the fine-tunes (``command``), ``provenance``, and the runs' time."""
+    ingredients = average["ingredients"]
+    lines = ["## How this model was made", "",
+             "A weight average of models fine-tuned from one start, not a training run of its own:", "",
+             "    python scripts/average_models.py OUT MODEL... --weights W...", "",
+             "with the models and weights of the table, in its order: every floating-point weight and buffer is their "
+             "weighted mean, taken in float64; the config and BatchNorm's step counts are the first model's."]
+    left_out = average["record"].get("left_out") or []
+    if left_out:
+        lines[-1] += (f" Weights that only the other models have ({', '.join(left_out)}) were left out, so this model "
+                      "has none of them.")
+    lines += ["", "| model | weight | steps | training (min) | seed | peak lr | disparity weight | capped final term | "
+              "refinement |", "|---|---|---|---|---|---|---|---|---|"]
+    for i in ingredients:
+        if i["accumulated"] is not None:
+            steps, minutes, seed, lr = "-", f"{i['accumulated'] / 3600:.2f} h accumulated", "-", "-"
+        else:
+            steps, minutes = str(i["step"]), f"{i['seconds'] / 60:.1f}"
+            seed, lr = str(i["seed"]) if i["seed"] is not None else "-", f"{i['lr']:g}" if i["lr"] else "-"
+        lines.append(f"| {i['name']} | {i['weight']:.3f} | {steps} | {minutes} | {seed} | {lr} | "
+                     + " | ".join(_loss_cells(i["config"])) + " |")
+    lines.append("")
+    if command:
+        lines += ["The fine-tuned models were trained with", "", f"    {command}", ""]
+    if provenance:
+        lines += [provenance.strip(), ""]
+    trained = sum(1 for i in ingredients if i["accumulated"] is None)
+    wall = f", {average['wall'] / 60:.1f} min wall time in all (set generation and evaluations included)" if average["wall"] else ""
+    lines += [f"The {trained} fine-tuned models come from {average['runs']} training run{'s' if average['runs'] != 1 else ''}: "
+              f"{average['own'] / 60:.1f} min of optimiser steps{wall}, on 2 CPU cores.", ""]
+    return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("run", type=Path, help="the output_dir of a scripts/train.py run")
+    p.add_argument("run", type=Path, help="the output_dir of a scripts/train.py run, or a scripts/average_models.py output")
     p.add_argument("--motorcycle-json", type=Path, required=True, help="benchmarks/middlebury_motorcycle.py --json output")
     p.add_argument("--command", default="python scripts/train.py --config configs/cpu_recipe_gwcnet-g.yaml",
-                   help="the training command quoted in the card")
+                   help="the training command quoted in the card (for an average: the fine-tunes' command)")
     p.add_argument("--name", default=DEFAULT_MODEL_NAME, help=f"directory name under pretrained/ (default {DEFAULT_MODEL_NAME})")
     p.add_argument("--dest", type=Path, default=REPO / "pretrained")
     p.add_argument("--held-out-json", type=Path, action="append", default=[],
                    help="benchmarks/held_out_by_range.py --json output (repeat for several held-out sets)")
     p.add_argument("--label", action="append", default=[], metavar="MODEL=TEXT",
-                   help="rename MODEL's rows in the held-out and speed tables (repeatable)")
+                   help="rename MODEL's rows in the held-out and speed tables, and an averaged model in the card (repeatable)")
     p.add_argument("--provenance", default=None, help="a paragraph under the training command: what the run started from")
     p.add_argument("--selection", default=None,
                    help="how the checkpoint was chosen on the held-out sets: a text, or the path of a text file")
@@ -269,9 +417,12 @@ def main(argv=None) -> int:
     selection = args.selection
     if selection is not None and Path(selection).is_file():
         selection = Path(selection).read_text().strip()
+    if (args.run / "average.json").is_file():
+        return ship_average(args, labels, selection)
     missing = [f for f in FILES + ("logs/train_log.jsonl",) if not (args.run / f).is_file()]
     if missing:
-        print(f"error: {args.run} lacks {', '.join(missing)} (not a finished scripts/train.py run)", file=sys.stderr)
+        print(f"error: {args.run} lacks {', '.join(missing)} (not a finished scripts/train.py run, nor a "
+              "scripts/average_models.py output)", file=sys.stderr)
         return 2
     training = json.loads((args.run / "training_config.json").read_text())
     init_from = training.get("init_from")
@@ -298,20 +449,29 @@ def main(argv=None) -> int:
     results = json.loads((out / "eval_results.json").read_text())
     results["accumulated_train_seconds"] = round(total, 2)
     (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")
-    sections = [training_section(args.run, args.command, args.provenance),
-                f"Training accumulated: {total / 3600:.2f} h of optimiser steps on 2 CPU cores ({own / 3600:.2f} h in this run, "
-                f"the rest in the runs it was fine-tuned from).\n"]
-    for i, path in enumerate(args.held_out_json):
-        sections.append(held_out_section(json.loads(path.read_text()), labels, first=i == 0))
+    made = [training_section(args.run, args.command, args.provenance),
+            f"Training accumulated: {total / 3600:.2f} h of optimiser steps on 2 CPU cores ({own / 3600:.2f} h in this run, "
+            f"the rest in the runs it was fine-tuned from).\n"]
+    (out / "README.md").write_text((out / "README.md").read_text().rstrip() + "\n\n"
+                                   + "\n".join(made + report_sections(args, labels, selection, report)))
+    return finish(out, report, args.dest)
+
+
+def report_sections(args, labels: dict[str, str], selection: Optional[str], report: dict) -> list[str]:
+    """The card sections after "How this model was made": held-out sets, selection, Motorcycle, speed."""
+    sections = [held_out_section(json.loads(path.read_text()), labels, first=i == 0)
+                for i, path in enumerate(args.held_out_json)]
     if selection:
         sections.append(selection.rstrip() + "\n")
     sections.append(motorcycle_section(report, args.motorcycle_candidates))
     if args.speed_json is not None:
         sections.append(speed_section(json.loads(args.speed_json.read_text()), labels))
-    card = (out / "README.md").read_text()
-    (out / "README.md").write_text(card.rstrip() + "\n\n" + "\n".join(sections))
-    # the benchmark ran on the run's folder; the copy says where the scored weights now live
-    shipped_report = dict(report, model=portable_init(str(out.resolve()), args.dest)) if "model" in report else report
+    return sections
+
+
+def finish(out: Path, report: dict, dest: Path) -> int:
+    """Write the shipped ``motorcycle.json`` (naming the shipped folder, not the folder scored) and check the size."""
+    shipped_report = dict(report, model=portable_name(str(out.resolve()), dest)) if "model" in report else report
     (out / "motorcycle.json").write_text(json.dumps(shipped_report, indent=2) + "\n")
     size = sum(f.stat().st_size for f in out.iterdir())
     if size > LIMIT_BYTES:
@@ -319,6 +479,70 @@ def main(argv=None) -> int:
         return 1
     print(f"wrote {out} ({size / 2**20:.1f} MB)")
     return 0
+
+
+def _held_out_row(path: Path, model: Path) -> Optional[dict]:
+    """The overall errors of ``model`` in one ``held_out_by_range.py`` report, ``None`` if it was not scored there."""
+    for row in json.loads(path.read_text())["rows"]:
+        if Path(row["model"]).resolve() == model.resolve():
+            return row["all"]
+    return None
+
+
+def ship_average(args, labels: dict[str, str], selection: Optional[str]) -> int:
+    """Ship a ``scripts/average_models.py`` output: its weights and config, a card written here (the averaged models
+    and their runs in place of a training section), ``average.json`` with the models' card names, and
+    ``eval_results.json`` with the first held-out set's errors and the training time behind the average."""
+    from sg_stereo import SGConfig, SGStereoModel
+    from sg_stereo.model_card import render_model_card
+    from sg_stereo.modeling_sg import count_parameters
+
+    missing = [f for f in AVERAGE_FILES if not (args.run / f).is_file()]
+    if missing:
+        print(f"error: {args.run} lacks {', '.join(missing)} (not a scripts/average_models.py output)", file=sys.stderr)
+        return 2
+    try:
+        average = read_average(args.run, labels, args.dest)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    report = json.loads(args.motorcycle_json.read_text())
+    out = args.dest / args.name
+    total = average["total"]  # read before the old copy (an averaged model, often) is replaced
+    weights, shipped = args.run / "model.safetensors", out / "model.safetensors"
+    if shipped.is_file() and filecmp.cmp(weights, shipped, shallow=False):
+        if any(i["model"].resolve() == out.resolve() for i in average["ingredients"]):
+            print(f"error: {out} already holds this average, and it is one of the averaged models: its card and hours "
+                  "would describe the average as its own ingredient; to ship the card again, point average.json's entry "
+                  "at a copy of the model it first averaged", file=sys.stderr)
+            return 2
+        total = json.loads((out / "eval_results.json").read_text()).get("accumulated_train_seconds", total)
+    metrics = _held_out_row(args.held_out_json[0], args.run) if args.held_out_json else None
+    model = SGStereoModel.from_pretrained(args.run)
+    names = [i["name"] for i in average["ingredients"]]
+    summary = (f"A weight average of {len(names)} models that share one start (`scripts/average_models.py`); the "
+               "supervision table below is the first model's, and the table under \"How this model was made\" gives "
+               "each model's own.")
+    card = render_model_card(
+        SGConfig.from_pretrained(args.run), model_name=args.name, repo_id=portable_name(str(out.resolve()), args.dest),
+        metrics=metrics, dataset="synthetic", eval_split="test", summary=summary, average=True,
+        num_parameters=count_parameters(model), inference_parameters=count_parameters(model, inference_only=True))
+    own = average["own"]
+    made = [average_section(average, args.provenance, args.command),
+            f"Training accumulated: {total / 3600:.2f} h of optimiser steps on 2 CPU cores ({own / 3600:.2f} h in the runs "
+            "averaged here, the rest in the models they were fine-tuned from).\n"]
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    for f in ("config.json", "model.safetensors"):
+        shutil.copy2(args.run / f, out / f)
+    record = dict(average["record"], models=names)
+    (out / "average.json").write_text(json.dumps(record, indent=2) + "\n")
+    results = {"average": record, "dataset": "synthetic", "metrics": metrics, "train_seconds": round(own, 2),
+               "accumulated_train_seconds": round(total, 2)}
+    (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")
+    (out / "README.md").write_text(str(card).rstrip() + "\n\n" + "\n".join(made + report_sections(args, labels, selection, report)))
+    return finish(out, report, args.dest)
 
 
 if __name__ == "__main__":

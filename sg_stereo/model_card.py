@@ -83,6 +83,7 @@ def render_model_card(
     summary: Optional[str] = None,
     training_yaml: Optional[str] = None,
     template_path: Optional[str | Path] = None,
+    average: bool = False,
 ) -> ModelCard:
     """Render the card of one model.
 
@@ -101,6 +102,8 @@ def render_model_card(
         summary: an extra paragraph under the title.
         training_yaml: the full training configuration, shown folded.
         template_path: another Jinja template.
+        average: the model is a weight average of trained models (``scripts/average_models.py``) rather than one
+            run; its "Training" section then points to the averaged models' table.
     """
     if not isinstance(config, SGConfig):
         config = config.config
@@ -148,7 +151,7 @@ def render_model_card(
         metrics_table=_metrics_table(metrics, initial_metrics) if metrics else "",
         num_parameters=f"{num_parameters:,}" if num_parameters else "–",
         inference_parameters=f"{inference_parameters:,}" if inference_parameters else None,
-        summary=summary, training_yaml=training_yaml,
+        summary=summary, training_yaml=training_yaml, average=average,
     )
     template = Path(template_path).read_text(encoding="utf-8") if template_path else template_text()
     return ModelCard.from_template(card_data, template_str=template, **template_kwargs)

@@ -195,3 +195,127 @@ def test_the_shipped_copy_names_its_start_without_a_machine_path(ship, tmp_path,
     assert json.loads((shipped / "training_config.json").read_text())["init_from"] == "pretrained/m"
     assert ship.portable_init("pretrained/sg-stereo-synthetic", dest) == "pretrained/sg-stereo-synthetic"
     assert ship.portable_init(None, dest) is None
+
+
+def _trained(root: Path, name: str, seed: int, *, init_from: str | None = None, started: float | None = None,
+             wall: float | None = None, step: int = 600, seconds: float = 0.0, accumulated: float | None = None,
+             **config) -> Path:
+    """A small saved model with the records a run's folder (or an exported step, or a shipped model) leaves: a log
+    that starts at time ``started`` (a run and its exported steps share it) and ends after ``wall`` seconds."""
+    import torch
+
+    from sg_stereo import SGConfig, SGStereoModel
+
+    torch.manual_seed(seed)
+    model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=32, **config))
+    model.save_pretrained(root / name)
+    results = {"step": step, "train_seconds": seconds}
+    if accumulated is not None:
+        results["accumulated_train_seconds"] = accumulated
+    (root / name / "eval_results.json").write_text(json.dumps(results))
+    training = {"init_from": init_from, "seed": seed, "lr": 5e-5, "output_dir": str(root / name)}
+    (root / name / "training_config.json").write_text(json.dumps(training))
+    if started is not None:
+        records = [{"time": started, "event": "start", "step": 0}, {"time": started + 1.0, "event": "loss", "step": 1}]
+        if wall is not None:
+            records.append({"time": started + wall, "event": "end", "wall_seconds": wall})
+        (root / name / "logs").mkdir()
+        (root / name / "logs" / "train_log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    return root / name
+
+
+def _averaged_setup(ship, tmp_path, capsys):
+    """The model shipped before (2 h accumulated) and three fine-tunes of it kept outside the repository: two steps of
+    one run (its step 300 exported: 600 s of its 1200 s) and a second run of 900 s, averaged 2:1:1:0."""
+    average = load_module(REPO / "scripts" / "average_models.py", "average_models")
+    dest = tmp_path / "repo" / "pretrained"
+    shipped = _trained(dest, "m", 0, accumulated=7200.0, seconds=3600.0)
+    scratch = tmp_path / "scratch"
+    run_a = _trained(scratch, "run_a", 1, init_from="pretrained/m", started=1e9, wall=1300.0, seconds=1200.0,
+                     final_capped_weight=1.0)
+    # an exported step of run A (scripts/export_checkpoint.py): its own folder, the run's log up to that step
+    step_a = _trained(scratch, "run_a_step300", 2, init_from="pretrained/m", started=1e9, step=300, seconds=600.0,
+                      final_capped_weight=1.0)
+    run_b = _trained(scratch, "run_b", 3, init_from="pretrained/m", started=2e9, wall=1000.0, seconds=900.0,
+                     disparity_weight=0.1)
+    avg = scratch / "avg"
+    assert average.main([str(avg), str(shipped), str(step_a), str(run_a), str(run_b), "--weights", "2", "1", "1", "0"]) == 0
+    # average.json names the shipped model as average_models.py was given it: relative to the repository
+    record = json.loads((avg / "average.json").read_text())
+    record["models"][0] = "pretrained/m"
+    (avg / "average.json").write_text(json.dumps(record))
+    reports = _reports(tmp_path)
+    held_out = json.loads(reports["held_out"].read_text())
+    held_out["rows"] = [dict(held_out["rows"][0], model=str(dest / "m"), all=_metrics(4.0)),
+                        dict(held_out["rows"][0], model=str(avg), all=_metrics(3.5))]
+    reports["held_out"].write_text(json.dumps(held_out))
+    labels = ["--label", f"{step_a}=run A, step 300", "--label", f"{run_a}=run A, step 600", "--label", f"{run_b}=run B"]
+    capsys.readouterr()  # the saves' progress bars
+    return dest, avg, reports, labels, (run_a, step_a, run_b)
+
+
+def test_shipping_an_average_names_its_models_and_counts_each_run_once(ship, tmp_path, capsys):
+    dest, avg, reports, labels, (run_a, step_a, run_b) = _averaged_setup(ship, tmp_path, capsys)
+    args = [str(avg), "--motorcycle-json", str(reports["motorcycle"]), "--held-out-json", str(reports["held_out"]),
+            "--dest", str(dest), "--name", "m", "--label", f"{dest / 'm'}=the model shipped before", "--label",
+            f"{avg}=this model", "--motorcycle-candidates", "4", "--provenance", "Declared before scoring.",
+            "--command", "python scripts/train.py --init-from pretrained/m --seed S"]
+    assert ship.main(args) == 2  # the fine-tunes lie outside the repository and have no name yet
+    err = capsys.readouterr().err
+    assert "--label" in err and len(err.strip().splitlines()) == 1 and not (dest / "m" / "average.json").exists()
+    assert ship.main(args + labels) == 0, capsys.readouterr().err
+    shipped = dest / "m"
+    assert sorted(p.name for p in shipped.iterdir()) == ["README.md", "average.json", "config.json", "eval_results.json",
+                                                         "model.safetensors", "motorcycle.json"]
+    assert filecmp_equal(shipped / "model.safetensors", avg / "model.safetensors")
+    record = json.loads((shipped / "average.json").read_text())
+    assert record["models"] == ["the model shipped before", "run A, step 300", "run A, step 600", "run B"]
+    assert record["weights"] == pytest.approx([0.5, 0.25, 0.25, 0.0])
+    results = json.loads((shipped / "eval_results.json").read_text())
+    # 2 h before + run A once (1200 s: its step 300 is part of it) + run B (900 s, weight 0 but averaged all the same)
+    assert results["accumulated_train_seconds"] == pytest.approx(7200.0 + 1200.0 + 900.0)
+    assert results["train_seconds"] == pytest.approx(2100.0) and results["metrics"]["epe"] == pytest.approx(3.5)
+    card = (shipped / "README.md").read_text()
+    for path in (str(tmp_path), "scratch"):
+        assert path not in card and path not in (shipped / "average.json").read_text()
+    assert "Training accumulated: 2.58 h" in card and "0.58 h in the runs averaged here" in card
+    assert "| the model shipped before | 0.500 | - | 2.00 h accumulated | - | - | 0 | off | none |" in card
+    assert "| run A, step 300 | 0.250 | 300 | 10.0 | 2 | 5e-05 | 0 | 1 (cap 8 px) | none |" in card
+    assert "| run B | 0.000 | 600 | 15.0 | 3 | 5e-05 | 0.1 | off | none |" in card
+    assert "The 3 fine-tuned models come from 2 training runs: 35.0 min of optimiser steps, 38.3 min wall time" in card
+    assert "Declared before scoring." in card and "4 candidate models" in card
+    assert "trained with\n\n    python scripts/train.py --init-from pretrained/m --seed S\n" in card
+    assert "| this model | 192 | 3.00 |" not in card and "| this model | 192 |" in card
+    assert "| EPE (px) | 3.500 |" in card  # the Evaluation section: the first held-out set's row of this model
+    assert "the weights are an average of trained models" in card and "No training run is recorded" not in card
+    assert json.loads((shipped / "motorcycle.json").read_text()).get("model", "pretrained/m") == "pretrained/m"
+    # the shipped folder is a model the package loads, and its card passes the repository's own check
+    from sg_stereo import SGStereoModel
+
+    SGStereoModel.from_pretrained(shipped)
+    for fragment in ("scripts/average_models.py", "EPE", "Motorcycle", "SGBM", "wall"):
+        assert fragment in card
+    # shipping again from the same average.json would list the average as its own ingredient: refused
+    assert ship.main(args + labels) == 2
+    assert "its own ingredient" in capsys.readouterr().err
+    # a run later fine-tuned from the shipped average starts from its total
+    run = _fake_run(tmp_path / "later", str(shipped), 100.0)
+    assert ship.accumulated_seconds(run) == (100.0, pytest.approx(9300.0 + 100.0))
+
+
+def filecmp_equal(a: Path, b: Path) -> bool:
+    return a.read_bytes() == b.read_bytes()
+
+
+def test_an_average_whose_models_are_gone_or_unrecorded_is_refused(ship, tmp_path, capsys):
+    dest, avg, reports, labels, (run_a, step_a, run_b) = _averaged_setup(ship, tmp_path, capsys)
+    args = [str(avg), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "m", *labels]
+    (run_b / "eval_results.json").unlink()
+    assert ship.main(args) == 2
+    err = capsys.readouterr().err
+    assert f"{run_b} has no eval_results.json" in err and len(err.strip().splitlines()) == 1
+    (avg / "average.json").write_text(json.dumps({"models": [str(run_a)], "weights": [0.5, 0.5]}))
+    assert ship.main(args) == 2 and "names 1 models and 2 weights" in capsys.readouterr().err
+    (avg / "model.safetensors").unlink()
+    assert ship.main(args) == 2 and "not a scripts/average_models.py output" in capsys.readouterr().err
+    assert (dest / "m" / "eval_results.json").is_file() and not (dest / "m" / "average.json").exists()  # nothing shipped
