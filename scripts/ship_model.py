@@ -63,6 +63,8 @@ FILES = ("config.json", "model.safetensors", "README.md", "training_config.json"
 #: what a ``scripts/average_models.py`` output holds
 AVERAGE_FILES = ("config.json", "model.safetensors", "average.json")
 LIMIT_BYTES = 30 * 2**20
+#: the training command a run's card quotes unless ``--command`` names another
+RUN_COMMAND = "python scripts/train.py --config configs/cpu_recipe_gwcnet-g.yaml"
 
 
 def training_section(run: Path, command: str, provenance: Optional[str] = None) -> str:
@@ -382,8 +384,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="the output_dir of a scripts/train.py run, or a scripts/average_models.py output")
     p.add_argument("--motorcycle-json", type=Path, required=True, help="benchmarks/middlebury_motorcycle.py --json output")
-    p.add_argument("--command", default="python scripts/train.py --config configs/cpu_recipe_gwcnet-g.yaml",
-                   help="the training command quoted in the card (for an average: the fine-tunes' command)")
+    p.add_argument("--command", default=None,
+                   help=f"the training command quoted in the card (default for a run: {RUN_COMMAND}; for an average: "
+                        "the fine-tunes' command, quoted only when given)")
     p.add_argument("--name", default=DEFAULT_MODEL_NAME, help=f"directory name under pretrained/ (default {DEFAULT_MODEL_NAME})")
     p.add_argument("--dest", type=Path, default=REPO / "pretrained")
     p.add_argument("--held-out-json", type=Path, action="append", default=[],
@@ -449,7 +452,7 @@ def main(argv=None) -> int:
     results = json.loads((out / "eval_results.json").read_text())
     results["accumulated_train_seconds"] = round(total, 2)
     (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")
-    made = [training_section(args.run, args.command, args.provenance),
+    made = [training_section(args.run, args.command or RUN_COMMAND, args.provenance),
             f"Training accumulated: {total / 3600:.2f} h of optimiser steps on 2 CPU cores ({own / 3600:.2f} h in this run, "
             f"the rest in the runs it was fine-tuned from).\n"]
     (out / "README.md").write_text((out / "README.md").read_text().rstrip() + "\n\n"

@@ -319,3 +319,12 @@ def test_an_average_whose_models_are_gone_or_unrecorded_is_refused(ship, tmp_pat
     (avg / "model.safetensors").unlink()
     assert ship.main(args) == 2 and "not a scripts/average_models.py output" in capsys.readouterr().err
     assert (dest / "m" / "eval_results.json").is_file() and not (dest / "m" / "average.json").exists()  # nothing shipped
+
+
+def test_an_average_card_quotes_a_training_command_only_when_given(ship, tmp_path, capsys):
+    dest, avg, reports, labels, _ = _averaged_setup(ship, tmp_path, capsys)
+    assert ship.main([str(avg), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "n",
+                      *labels]) == 0, capsys.readouterr().err
+    card = (dest / "n" / "README.md").read_text()
+    assert "trained with" not in card and ship.RUN_COMMAND not in card
+    assert "No evaluation results." in card  # no held-out set given: no metrics claimed
