@@ -67,11 +67,18 @@ LIMIT_BYTES = 30 * 2**20
 RUN_COMMAND = "python scripts/train.py --config configs/cpu_recipe_gwcnet-g.yaml"
 
 
+def _wall_seconds(model: Path) -> Optional[float]:
+    """The wall time of the run whose log ``model`` holds (its last ``end`` record), ``None`` without one (an
+    exported step's log stops before the run's end)."""
+    log = model / "logs" / "train_log.jsonl"
+    records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()] if log.is_file() else []
+    ends = [r for r in records if r.get("event") == "end"]
+    return ends[-1].get("wall_seconds") if ends else None
+
+
 def training_section(run: Path, command: str, provenance: Optional[str] = None) -> str:
     results = json.loads((run / "eval_results.json").read_text())
-    records = [json.loads(line) for line in (run / "logs" / "train_log.jsonl").read_text().splitlines() if line.strip()]
-    ends = [r for r in records if r.get("event") == "end"]
-    wall = ends[-1]["wall_seconds"] if ends else None
+    wall = _wall_seconds(run)
     m, m0 = results["metrics"], results.get("initial_metrics") or {}
     constant = ((results.get("constant_prediction") or {}).get("all")) or {}
     lines = ["## How this model was made", "", f"    {command}", ""]
@@ -156,13 +163,18 @@ def accumulated_seconds(run: Path) -> tuple[float, float]:
     return own, own + _init_seconds(run, frozenset({run.resolve()}))
 
 
+def _same_weights(model: Path, out: Path) -> bool:
+    """Whether the shipped folder ``out`` already holds ``model``'s weights, byte for byte."""
+    shipped = out / "model.safetensors"
+    return shipped.is_file() and filecmp.cmp(model / "model.safetensors", shipped, shallow=False)
+
+
 def _reshipped_total(run: Path, out: Path) -> Optional[float]:
     """The accumulated seconds that ``out`` (the shipped folder) records when it already holds ``run``'s weights
     (the same run shipped again, e.g. with a corrected card), else ``None``. Without this, the run's own time would
     be counted twice: its ``init_from`` chain leads back to that very folder."""
-    weights, shipped = run / "model.safetensors", out / "model.safetensors"
     results = out / "eval_results.json"
-    if not (shipped.is_file() and results.is_file() and filecmp.cmp(weights, shipped, shallow=False)):
+    if not (results.is_file() and _same_weights(run, out)):
         return None
     total = json.loads(results.read_text()).get("accumulated_train_seconds")
     return None if total is None else float(total)
@@ -328,11 +340,7 @@ def read_average(avg: Path, labels: dict[str, str], dest: Path) -> dict:
             key = _run_key(i["model"])
             if key not in runs or i["seconds"] > runs[key]["seconds"]:
                 runs[key] = i
-    walls = []
-    for i in runs.values():
-        log = i["model"] / "logs" / "train_log.jsonl"
-        ends = [json.loads(line) for line in log.read_text().splitlines() if '"end"' in line] if log.is_file() else []
-        walls.append(ends[-1].get("wall_seconds") if ends else None)
+    walls = [_wall_seconds(i["model"]) for i in runs.values()]
     return {"record": record, "ingredients": ingredients, "runs": len(runs),
             "own": sum(contributions.get(r, 0.0) for r in runs), "total": sum(contributions.values()),
             "wall": sum(walls) if walls and None not in walls else None}
@@ -511,15 +519,13 @@ def ship_average(args, labels: dict[str, str], selection: Optional[str]) -> int:
         return 2
     report = json.loads(args.motorcycle_json.read_text())
     out = args.dest / args.name
-    total = average["total"]  # read before the old copy (an averaged model, often) is replaced
-    weights, shipped = args.run / "model.safetensors", out / "model.safetensors"
-    if shipped.is_file() and filecmp.cmp(weights, shipped, shallow=False):
-        if any(i["model"].resolve() == out.resolve() for i in average["ingredients"]):
-            print(f"error: {out} already holds this average, and it is one of the averaged models: its card and hours "
-                  "would describe the average as its own ingredient; to ship the card again, point average.json's entry "
-                  "at a copy of the model it first averaged", file=sys.stderr)
-            return 2
-        total = json.loads((out / "eval_results.json").read_text()).get("accumulated_train_seconds", total)
+    if _same_weights(args.run, out) and any(i["model"].resolve() == out.resolve() for i in average["ingredients"]):
+        print(f"error: {out} already holds this average, and it is one of the averaged models: its card and hours "
+              "would describe the average as its own ingredient; to ship the card again, point average.json's entry "
+              "at a copy of the model it first averaged", file=sys.stderr)
+        return 2
+    reshipped = _reshipped_total(args.run, out)  # read before the old copy (an averaged model, often) is replaced
+    total = average["total"] if reshipped is None else reshipped
     metrics = _held_out_row(args.held_out_json[0], args.run) if args.held_out_json else None
     model = SGStereoModel.from_pretrained(args.run)
     names = [i["name"] for i in average["ingredients"]]

@@ -256,6 +256,8 @@ def _averaged_setup(ship, tmp_path, capsys):
 
 def test_shipping_an_average_names_its_models_and_counts_each_run_once(ship, tmp_path, capsys):
     dest, avg, reports, labels, (run_a, step_a, run_b) = _averaged_setup(ship, tmp_path, capsys)
+    motorcycle = json.loads(reports["motorcycle"].read_text())
+    reports["motorcycle"].write_text(json.dumps(dict(motorcycle, model=str(avg))))  # the benchmark scored the average
     args = [str(avg), "--motorcycle-json", str(reports["motorcycle"]), "--held-out-json", str(reports["held_out"]),
             "--dest", str(dest), "--name", "m", "--label", f"{dest / 'm'}=the model shipped before", "--label",
             f"{avg}=this model", "--motorcycle-candidates", "4", "--provenance", "Declared before scoring.",
@@ -288,7 +290,7 @@ def test_shipping_an_average_names_its_models_and_counts_each_run_once(ship, tmp
     assert "| this model | 192 | 3.00 |" not in card and "| this model | 192 |" in card
     assert "| EPE (px) | 3.500 |" in card  # the Evaluation section: the first held-out set's row of this model
     assert "the weights are an average of trained models" in card and "No training run is recorded" not in card
-    assert json.loads((shipped / "motorcycle.json").read_text()).get("model", "pretrained/m") == "pretrained/m"
+    assert json.loads((shipped / "motorcycle.json").read_text())["model"] == "pretrained/m"  # the shipped copy, not the folder scored
     # the shipped folder is a model the package loads, and its card passes the repository's own check
     from sg_stereo import SGStereoModel
 
