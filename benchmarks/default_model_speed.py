@@ -8,7 +8,10 @@ dtype=torch.float32)`` -- the default path, optimised, float32 --, one warm-up c
 timed calls of ``predict(left, right)``; the processes alternate round by round (``--rounds``) so that a
 machine's drift falls on every model alike, and the median over all timed calls is reported. ``reference``
 is a random-init model of the configuration shipped before the 192 px range (SG-GwcNet-g, max_disp 96,
-d_ext 16): weights do not change speed, so it stands for that model. Ratios are to the first model.
+d_ext 16): weights do not change speed, so it stands for that model. Ratios are to the first model. A model
+written ``MODEL@S`` runs with ``StereoPredictor(..., input_scale=S)`` (the pair resized by ``S`` before the network):
+
+    python benchmarks/default_model_speed.py --models reference pretrained/sg-stereo-synthetic pretrained/sg-stereo-synthetic@1.5
 """
 
 from __future__ import annotations
@@ -30,6 +33,26 @@ if str(REPO) not in sys.path:
 REFERENCE = {"backbone": "gwcnet-g", "max_disp": 96, "d_ext": 16}
 
 
+def split_spec(spec: str) -> tuple[str, float]:
+    """``"MODEL@S"`` -> ``("MODEL", S)``; a spec without a numeric ``@`` suffix has input scale 1."""
+    model, sep, scale = spec.rpartition("@")
+    if sep:
+        try:
+            return model, float(scale)
+        except ValueError:
+            pass
+    return spec, 1.0
+
+
+def worker_spec(spec: str) -> str:
+    """``spec`` as a worker process (which runs in ``benchmarks/``) must be given it: a model folder made absolute
+    (a path relative to the caller's directory would be looked for in ``benchmarks/``, then on the Hub)."""
+    model, scale = split_spec(spec)
+    if model == "reference":
+        return spec
+    return str(Path(model).resolve()) + (f"@{scale:g}" if scale != 1.0 else "")
+
+
 def worker(model_spec: str, repeats: int, threads: int) -> None:
     import torch
 
@@ -37,12 +60,13 @@ def worker(model_spec: str, repeats: int, threads: int) -> None:
     from sg_stereo import SGConfig, SGStereoModel, StereoPredictor
 
     torch.set_num_threads(threads)
+    model_spec, input_scale = split_spec(model_spec)
     if model_spec == "reference":
         torch.manual_seed(0)
         model = SGStereoModel(SGConfig(**REFERENCE))
     else:
         model = SGStereoModel.from_pretrained(model_spec)
-    predictor = StereoPredictor(model, dtype=torch.float32)
+    predictor = StereoPredictor(model, dtype=torch.float32, input_scale=input_scale)
     left, right, _ = load_motorcycle()
     predictor.predict(left, right)  # warm-up (builds the optimised network)
     times = []
@@ -78,15 +102,18 @@ def main(argv: list[str] | None = None) -> None:
     if args.worker is not None:
         worker(args.worker, args.repeats, args.threads)
         return
-    for m in args.models:
+    for spec in args.models:
+        m, scale = split_spec(spec)
         if m != "reference" and not (Path(m) / "config.json").is_file():
             p.error(f"{m} is neither 'reference' nor a save_pretrained directory")
+        if not 0.25 <= scale <= 4:
+            p.error(f"{spec}: the input scale after '@' must lie in [0.25, 4]")
     if args.rounds < 1 or args.repeats < 1:
         p.error("--rounds and --repeats must be >= 1")
     results = {m: {"times": [], "peak_gb": 0.0} for m in args.models}
     for _ in range(args.rounds):
         for m in args.models:
-            cmd = [sys.executable, __file__, "--worker", m, "--repeats", str(args.repeats), "--threads", str(args.threads)]
+            cmd = [sys.executable, __file__, "--worker", worker_spec(m), "--repeats", str(args.repeats), "--threads", str(args.threads)]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=REPO / "benchmarks").stdout
             r = json.loads(out.strip().splitlines()[-1])
             results[m]["times"] += r["times"]

@@ -30,7 +30,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 
-def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fraction: float, threads: int) -> dict:
+def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fraction: float, threads: int,
+          input_scale: float = 1.0) -> dict:
     import torch
 
     from sg_stereo import SGStereoModel, StereoPredictor
@@ -40,9 +41,9 @@ def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fracti
     torch.set_num_threads(threads)
     model = SGStereoModel.from_pretrained(model_dir)
     ranges = RangeScorer(range_max, low=10.0, high_margin=top_fraction * range_max)
-    result = evaluate(StereoPredictor(model, dtype=torch.float32), dataset, dataset_name="synthetic",
+    result = evaluate(StereoPredictor(model, dtype=torch.float32, input_scale=input_scale), dataset, dataset_name="synthetic",
                       max_disp=mask_max, scorers=[ranges, EdgeScorer()], progress=True)
-    return {"model": model_dir, "max_disp": model.config.max_disp, "all": result["summary"]["all"],
+    return {"model": model_dir, "max_disp": model.config.max_disp, "input_scale": input_scale, "all": result["summary"]["all"],
             "by_range": result["by_range"]["all"], "by_edge": result["by_edge"]["all"],
             "by_edge_settings": result["by_edge_settings"], "seconds": result["seconds"],
             "per_pair_epe": [(image.get("all") or {}).get("epe") for image in result["per_image"]]}
@@ -105,6 +106,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="score this many held-out pairs instead of the recipe's synthetic_test_pairs (generated once "
                         "into their own cache folder; pair i is the same in every size, so the recipe's pairs come first; "
                         "without --train-pairs, the set is generated with 1 training pair, which this benchmark never reads)")
+    p.add_argument("--input-scale", type=float, default=1.0,
+                   help="run every model with StereoPredictor(input_scale=S) (default 1: the images as they are)")
     p.add_argument("--max-pairs", type=int, default=None, help="only the first N held-out pairs (a quick check)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
@@ -116,6 +119,8 @@ def main(argv: list[str] | None = None) -> None:
             p.error(f"{m} is not a save_pretrained directory (no config.json)")
     if not 0 < args.top_fraction < 1:
         p.error(f"--top-fraction must lie in (0, 1), got {args.top_fraction}")
+    if not 0.25 <= args.input_scale <= 4:
+        p.error(f"--input-scale must lie in [0.25, 4], got {args.input_scale}")
 
     from sg_stereo.training.held_out import recipe_held_out_set
 
@@ -130,11 +135,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.max_pairs is not None:
         dataset = [dataset[i] for i in range(min(args.max_pairs, len(dataset)))]
     range_max = float(cfg.synthetic_max_disp)
-    rows = [score(m, dataset, args.mask_max, range_max, args.top_fraction, args.threads) for m in args.models]
+    rows = [score(m, dataset, args.mask_max, range_max, args.top_fraction, args.threads, args.input_scale)
+            for m in args.models]
     high = range_max * (1 - args.top_fraction)
     print(f"{len(dataset)} held-out pairs of {args.recipe} ({root}), pixels 0 < gt < {args.mask_max:g}; "
           f"low: gt < 10 px, high: gt >= {high:g} px (top {args.top_fraction:.0%} of 0-{range_max:g}), float32, "
-          f"{args.threads} threads")
+          f"{args.threads} threads" + (f", input scale {args.input_scale:g}" if args.input_scale != 1 else ""))
     print(format_rows(rows))
     print(format_edge_rows(rows))
     if len(rows) > 1:

@@ -5,6 +5,7 @@
     python benchmarks/middlebury_motorcycle.py --json motorcycle.json --figure docs/motorcycle_predict.png
     python benchmarks/middlebury_motorcycle.py --scale 0.5 --threads 1        # half resolution, one thread
     python benchmarks/middlebury_motorcycle.py --lr-check --lr-figure docs/lr_check_motorcycle.png
+    python benchmarks/middlebury_motorcycle.py --input-scale 1.5             # our model on the pair resized by 1.5
 
 The pair is ``skimage.data.stereo_motorcycle()``: 500x741 RGB, ground-truth disparities of about 7..60 px,
 non-finite where there is none (about 7 % of the pixels, mostly occlusions). Two methods run on it:
@@ -364,6 +365,9 @@ def parse_args(argv):
     p.add_argument("--threads", type=int, default=2, help="PyTorch and OpenCV threads (default 2)")
     p.add_argument("--repeats", type=int, default=1, help="timed calls per method after one warm-up (median; default 1)")
     p.add_argument("--scale", type=float, default=1.0, help="resize the pair (and its disparities) by this factor (default 1)")
+    p.add_argument("--input-scale", type=float, default=1.0,
+                   help="run our model with StereoPredictor(input_scale=S): the pair resized by S before the network, "
+                        "the disparities brought back (default 1: as they are); SGBM is not affected")
     p.add_argument("--bf16", action="store_true",
                    help="also run our model in bfloat16 (row 'ours-bf16', its disparities compared with float32's)")
     p.add_argument("--lr-check", action="store_true",
@@ -379,6 +383,8 @@ def parse_args(argv):
         p.error("--threads and --repeats must be >= 1")
     if not 0.05 <= args.scale <= 4.0:
         p.error("--scale must be between 0.05 and 4")
+    if not 0.25 <= args.input_scale <= 4.0:
+        p.error("--input-scale must be between 0.25 and 4")
     return args
 
 
@@ -415,7 +421,7 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
     from sg_stereo import StereoPredictor
 
     try:
-        predictor = StereoPredictor(model, device=args.device)
+        predictor = StereoPredictor(model, device=args.device, input_scale=args.input_scale)
     except (OSError, ValueError) as e:
         print(f"error: could not load the model {model!r}: {e}", file=sys.stderr)
         return 2
@@ -428,7 +434,7 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
     if args.bf16:  # the accuracy cost of bfloat16 on a real pair (fast only where the CPU has native bf16)
         from sg_stereo.optimization import cpu_has_native_bf16
 
-        bf16 = StereoPredictor(model, device=args.device, dtype="bfloat16")
+        bf16 = StereoPredictor(model, device=args.device, dtype="bfloat16", input_scale=args.input_scale)
         result, t = timed(lambda: bf16.predict(left, right), args.repeats)
         preds_bf16 = np.asarray(result.disparity, dtype=np.float32)
         results["ours-bf16"] = dict(metrics(preds_bf16, gt), time_s=t, by_edge=edge_split(preds_bf16, gt),
@@ -469,6 +475,7 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
             "image": "middlebury-2014 motorcycle (skimage.data.stereo_motorcycle)",
             "size": [h, w],
             "scale": args.scale,
+            "input_scale": args.input_scale,
             "valid_pixels": int(np.isfinite(gt).sum()),
             "model": str(model),
             "device": str(predictor.device),

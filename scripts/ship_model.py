@@ -236,7 +236,7 @@ def motorcycle_options(report: dict) -> str:
     """The ``middlebury_motorcycle.py`` options that shaped ``report``: those that differ from the benchmark's
     defaults, and the flags its extra rows imply (paths such as --model and --json left out)."""
     defaults = motorcycle_defaults()
-    options = [f"--{name} {report[name]:g}" for name in ("scale", "threads", "repeats")
+    options = [f"--{name.replace('_', '-')} {report[name]:g}" for name in ("scale", "input_scale", "threads", "repeats")
                if report.get(name, defaults[name]) != defaults[name]]
     if "ours-bf16" in report["methods"]:
         options.append("--bf16")

@@ -62,3 +62,27 @@ def test_pair_wins_skip_pairs_without_ground_truth():
     text = ho.format_pair_wins(rows)
     assert "b: lower on 1 of 2 pairs; largest gain 0.50, largest loss 1.00" in text
     assert "c: no pair with ground truth in both" in text
+
+
+def test_input_scale_is_passed_to_the_predictor_and_recorded(tmp_path, monkeypatch, capsys):
+    from sg_stereo import SGConfig, SGStereoModel
+
+    ho = load()
+    monkeypatch.chdir(tmp_path)
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("backbone: msnet2d\nmax_disp: 32\ndataset: synthetic\nsynthetic_pairs: 1\nsynthetic_test_pairs: 2\n"
+                      "synthetic_size: [64, 128]\nsynthetic_max_disp: 12\nsynthetic_seed: 4\n")
+    torch.manual_seed(0)
+    SGStereoModel(SGConfig(backbone="msnet2d", max_disp=32)).save_pretrained(tmp_path / "m")
+    rows = {}
+    for scale in ("1", "2"):
+        out = tmp_path / f"ho{scale}.json"
+        ho.main(["--recipe", str(recipe), "--models", str(tmp_path / "m"), "--mask-max", "32", "--input-scale", scale,
+                 "--threads", str(torch.get_num_threads()), "--json", str(out)])
+        rows[scale] = json.loads(out.read_text())["rows"][0]
+    assert rows["1"]["input_scale"] == 1.0 and rows["2"]["input_scale"] == 2.0
+    assert rows["1"]["per_pair_epe"] != rows["2"]["per_pair_epe"]
+    assert "input scale 2" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as e:
+        ho.main(["--recipe", str(recipe), "--models", str(tmp_path / "m"), "--input-scale", "8"])
+    assert e.value.code == 2 and "--input-scale" in capsys.readouterr().err

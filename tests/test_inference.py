@@ -130,6 +130,44 @@ def gwc_single(gwc, pair) -> PredictionResult:
     return predict(*pair, model=gwc)
 
 
+# ------------------------------------------------------------------------------ input_scale
+@pytest.mark.parametrize("scale", [2.0, 1.5, 0.5])
+def test_input_scale_runs_the_resized_pair_and_brings_the_maps_back(cheap, scale):
+    left, right = rand_pair(40, 56, seed=3)
+    res = StereoPredictor(cheap, input_scale=scale, optimize=False).predict(left, right)
+    size = (round(40 * scale), round(56 * scale))
+    assert cheap.backbone.seen[0].shape[-2] >= size[0] and cheap.backbone.seen[0].shape[-1] >= size[1]
+    as_batch = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float()  # noqa: E731
+    mode = dict(mode="bicubic", align_corners=False) if scale > 1 else dict(mode="area")
+    lx, rx = (F.interpolate(as_batch(a), size=size, **mode).clamp(0, 255) for a in (left, right))
+    disp, unc = StereoPredictor(cheap, optimize=False).infer(lx, rx)
+    back = lambda m: F.interpolate(m[:, None], size=(40, 56), mode="bilinear", align_corners=False)[0, 0] / scale  # noqa: E731
+    assert res.disparity.shape == res.uncertainty.shape == (40, 56)
+    np.testing.assert_allclose(res.disparity, back(disp).numpy(), atol=1e-4)
+    np.testing.assert_allclose(res.uncertainty, back(unc).numpy(), atol=1e-4)
+
+
+def test_input_scale_divides_the_networks_disparity_by_the_factor():
+    model = make_cheap()
+    with torch.no_grad():  # a network that answers bin 6 (8 px, with d_ext 16) everywhere, whatever the images
+        model.backbone.proj.weight.zero_()
+        model.backbone.proj.bias.zero_()
+        model.backbone.proj.bias[6] = 10.0
+    left, right = rand_pair(32, 48, seed=4)
+    plain = StereoPredictor(model, optimize=False).predict(left, right).disparity
+    np.testing.assert_allclose(plain, 8.0, atol=1e-3)
+    np.testing.assert_allclose(StereoPredictor(model, input_scale=2, optimize=False).predict(left, right).disparity, 4.0,
+                               atol=1e-3)
+    assert "input_scale=2" in repr(StereoPredictor(model, input_scale=2))
+    assert "input_scale" not in repr(StereoPredictor(model))
+
+
+@pytest.mark.parametrize("bad", [0, 0.1, 5, True, "2", None])
+def test_bad_input_scale_is_refused(cheap, bad):
+    with pytest.raises(ValueError, match="input_scale"):
+        StereoPredictor(cheap, input_scale=bad)
+
+
 # ------------------------------------------------------------------------------ padding, sizes
 def test_odd_size_equals_padded_forward_cropped(gwc, pair, gwc_single):
     res = gwc_single

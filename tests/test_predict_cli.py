@@ -99,11 +99,28 @@ def test_model_directory_without_config(images, tmp_path):
         (["--model", "{model}", "--colormap", "rainbow"], ["--colormap must be one of", "turbo"]),
         (["--model", "{model}", "--device", "nonsense"], ["--device nonsense"]),
         (["--model", "{model}", "--max-megapixels", "0"], ["--max-megapixels must be > 0"]),
+        (["--model", "{model}", "--input-scale", "0"], ["--input-scale must lie between 0.25 and 4"]),
     ],
 )
 def test_argument_errors_are_one_line(images, model_dir, extra, fragments):
     extra = [str(model_dir) if a == "{model}" else a for a in extra]
     assert_one_error_line(run_predict(*images, *extra), *fragments)
+
+
+def test_input_scale_reaches_the_predictor(images, model_dir, tmp_path):
+    from sg_stereo import StereoPredictor
+    from sg_stereo.data.formats import read_pfm
+
+    out = tmp_path / "out"
+    proc = run_predict(*images, "--model", model_dir, "--input-scale", "1.5", "-o", out)
+    assert proc.returncode == 0, proc.stderr
+    pfm = read_pfm(out / "l_disp.pfm")
+    pfm = pfm[0] if isinstance(pfm, tuple) else pfm
+    left, right = (cv2.imread(str(p))[:, :, ::-1].copy() for p in images)
+    scaled = StereoPredictor(str(model_dir), input_scale=1.5).predict(left, right).disparity
+    plain = StereoPredictor(str(model_dir)).predict(left, right).disparity
+    np.testing.assert_allclose(pfm, scaled, atol=1e-4)
+    assert np.abs(scaled - plain).max() > 1e-3  # the option changed the network's input
 
 
 def test_missing_and_mismatched_inputs(images, model_dir, tmp_path):

@@ -154,6 +154,8 @@ def test_the_motorcycle_header_quotes_only_options_that_differ_from_the_benchmar
                    methods={"ours": {}, "ours-bf16": {}, "sgbm-untuned": {}})
     assert ship.motorcycle_options(changed) == (f"python benchmarks/middlebury_motorcycle.py --scale 0.5 --threads "
                                                 f"{defaults['threads'] + 1} --repeats 3 --bf16 --untuned-sgbm")
+    # a report made with the predictor's input_scale says so (older reports have no such key: the default)
+    assert ship.motorcycle_options(dict(base, input_scale=1.5)) == "python benchmarks/middlebury_motorcycle.py --input-scale 1.5"
 
 
 def test_held_out_section_quotes_a_larger_held_out_set(ship):

@@ -70,6 +70,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--max-megapixels", type=float, default=None,
                    help="run big pairs in overlapping tiles of at most this many megapixels each (bounded memory; "
                         "e.g. 0.5 keeps GwcNet-g under about 2.5 GB at any image size)")
+    p.add_argument("--input-scale", type=float, default=1.0,
+                   help="resize both images by this factor before the network and bring the disparity back (default 1; "
+                        "1.5 is more precise on the shipped model, at 2.4x the time, for disparities up to about 139 px)")
     p.add_argument("--colormap", default="turbo", help="colour map of the coloured disparity (turbo, magma, ...)")
     p.add_argument("--max-color", type=float, default=None, help="disparity mapped to the last colour (default: 99th percentile per image)")
     g = p.add_argument_group("your own camera")
@@ -267,6 +270,8 @@ def load_predictor(args: argparse.Namespace):
     check_device(args.device)
     if args.max_megapixels is not None and not args.max_megapixels > 0:
         raise UsageError(f"--max-megapixels must be > 0, got {args.max_megapixels:g}")
+    if not 0.25 <= args.input_scale <= 4:
+        raise UsageError(f"--input-scale must lie between 0.25 and 4, got {args.input_scale:g}")
     if Path(args.model).suffix.lower() == ".onnx":
         if args.max_megapixels is not None:
             raise UsageError("--max-megapixels (tiled inference) needs a PyTorch model, not an .onnx file")
@@ -274,7 +279,7 @@ def load_predictor(args: argparse.Namespace):
             raise UsageError(f"--dtype {args.dtype}: an ONNX model runs in float32")
         try:
             return StereoPredictor(args.model, device=args.device, batch_size=args.batch_size, padding_mode=args.padding,
-                                   backend="onnxruntime")
+                                   backend="onnxruntime", input_scale=args.input_scale)
         except (ImportError, ValueError, TypeError) as exc:
             raise UsageError(f"--model {args.model}: {str(exc).strip().splitlines()[0]}") from None
         except Exception as exc:  # noqa: BLE001  (onnxruntime's own errors on a broken file)
@@ -285,7 +290,7 @@ def load_predictor(args: argparse.Namespace):
         hub_logging.set_verbosity_error()
     try:
         return StereoPredictor(args.model, device=args.device, dtype=args.dtype, batch_size=args.batch_size, padding_mode=args.padding,
-                               max_megapixels=args.max_megapixels)
+                               max_megapixels=args.max_megapixels, input_scale=args.input_scale)
     except Exception as exc:  # noqa: BLE001  (a broken directory, a Hub id that cannot be fetched: one line)
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         where = "" if Path(args.model).is_dir() else "directory does not exist and "

@@ -91,6 +91,12 @@ class StereoPredictor:
             and return it afterwards (:func:`sg_stereo.cpu.retained_heap`; glibc only): 0.8-0.9x the time of
             a large pass, for a higher peak (PSMNet at 384x1248: 2.6 GB instead of 1.9 GB;
             ``docs/performance.md``). ``False`` keeps the lower peak.
+        input_scale: resize both images by this factor (bicubic; area-averaged when shrinking) before the
+            network, and bring the disparity and uncertainty back to the input size (bilinear, divided by the
+            factor). ``1`` (default) runs the images as they are. A factor above 1 costs about its square in time
+            and memory and lowers the largest disparity the model can reach to ``(max_disp + d_ext) / factor``;
+            on the shipped model 1.5 cuts the 96 px held-out set's bad-2 from 16.8 to 14.9 % and Motorcycle's from
+            13.1 to 9.7 %, at 2.4x the time and 2x the memory (``docs/learning_curves.md``, "Input upscaling").
 
     ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
     config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
@@ -109,7 +115,11 @@ class StereoPredictor:
         max_megapixels: float | None = None,
         tile_overlap: int = DEFAULT_OVERLAP,
         retain_heap: bool = True,
+        input_scale: float = 1.0,
     ) -> None:
+        if isinstance(input_scale, bool) or not isinstance(input_scale, (int, float)) or not 0.25 <= input_scale <= 4:
+            raise ValueError(f"input_scale must be a number between 0.25 and 4, got {input_scale!r}")
+        self.input_scale = float(input_scale)
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if max_megapixels is not None:
@@ -246,6 +256,24 @@ class StereoPredictor:
         Returns:
             ``(disparity, uncertainty)``, float32 ``[B, H, W]`` on the CPU, cropped to ``H x W``.
         """
+        if self.input_scale != 1.0:
+            return self._infer_rescaled(left, right)
+        return self._infer_at_size(left, right)
+
+    def _infer_rescaled(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`infer` with ``input_scale``: the pair resized by it, the maps resized back and divided by it."""
+        s = self.input_scale
+        height, width = left.shape[-2:]
+        size = (max(1, round(height * s)), max(1, round(width * s)))
+        mode = dict(mode="bicubic", align_corners=False) if s > 1 else dict(mode="area")
+        with torch.inference_mode():
+            lx, rx = (torch.nn.functional.interpolate(x.float(), size=size, **mode).clamp_(0, 255) for x in (left, right))
+        disp, unc = self._infer_at_size(lx, rx)
+        back = lambda m: torch.nn.functional.interpolate(m[:, None], size=(height, width), mode="bilinear",  # noqa: E731
+                                                         align_corners=False)[:, 0] / s
+        return back(disp), back(unc)
+
+    def _infer_at_size(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.backend == "onnxruntime":
             self.model.check_size(*self.padded_size(*left.shape[-2:]), image_size=tuple(left.shape[-2:]))
         tiles = self.tiles(*left.shape[-2:])
@@ -417,7 +445,8 @@ class StereoPredictor:
                     f"padding_mode={self.padding_mode!r})")
         return (
             f"StereoPredictor(backbone={self.config.backbone!r}, device={self.device}, dtype={self.dtype}, "
-            f"batch_size={self.batch_size}, padding_mode={self.padding_mode!r})"
+            f"batch_size={self.batch_size}, padding_mode={self.padding_mode!r}"
+            + (f", input_scale={self.input_scale:g})" if self.input_scale != 1.0 else ")")
         )
 
 
@@ -431,10 +460,11 @@ def predict(
     batch_size: int = 1,
     padding_mode: str = "replicate", backend: str = "torch", optimize: bool = True,
     max_megapixels: float | None = None,
+    input_scale: float = 1.0,
     **options: Any,
 ) -> PredictionResult | list[PredictionResult]:
     """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize,
-    max_megapixels).predict(left, right, **options)``.
+    max_megapixels, input_scale=input_scale).predict(left, right, **options)``.
 
     ``options``: ``focal_length``, ``baseline``, ``value_range``, ``colormap``, ``color_range``, ``rectify``,
     ``lr_check``, ``lr_threshold`` (see :meth:`StereoPredictor.predict`). ``model=None`` (default) uses the shipped default model
@@ -442,5 +472,6 @@ def predict(
     loaded on every ``predict`` call).
     """
     predictor = StereoPredictor(model, device=device, dtype=dtype, batch_size=batch_size, padding_mode=padding_mode,
-                                backend=backend, optimize=optimize, max_megapixels=max_megapixels)
+                                backend=backend, optimize=optimize, max_megapixels=max_megapixels,
+                                input_scale=input_scale)
     return predictor.predict(left, right, **options)
