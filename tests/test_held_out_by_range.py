@@ -19,19 +19,25 @@ def load():
     return load_module(REPO / "benchmarks" / "held_out_by_range.py", "held_out_by_range")
 
 
-def test_held_out_by_range_scores_a_larger_held_out_set_and_counts_pair_wins(tmp_path, monkeypatch, capsys):
+def tiny_recipe_and_models(tmp_path: Path, seeds=(0, 1), train_pairs: int = 2, max_disp: int = 24) -> tuple[Path, list[str]]:
+    """A tiny generated-set recipe (64x128 msnet2d, 2 held-out pairs) and one seeded random model per seed."""
     from sg_stereo import SGConfig, SGStereoModel
 
-    ho = load()
-    monkeypatch.chdir(tmp_path)
     recipe = tmp_path / "recipe.yaml"
-    recipe.write_text("backbone: msnet2d\nmax_disp: 32\ndataset: synthetic\nsynthetic_pairs: 2\nsynthetic_test_pairs: 2\n"
-                      "synthetic_size: [64, 128]\nsynthetic_max_disp: 24\nsynthetic_seed: 4\n")
+    recipe.write_text(f"backbone: msnet2d\nmax_disp: 32\ndataset: synthetic\nsynthetic_pairs: {train_pairs}\n"
+                      f"synthetic_test_pairs: 2\nsynthetic_size: [64, 128]\nsynthetic_max_disp: {max_disp}\nsynthetic_seed: 4\n")
     models = []
-    for seed in (0, 1):
+    for seed in seeds:
         torch.manual_seed(seed)
         models.append(str(tmp_path / f"model{seed}"))
         SGStereoModel(SGConfig(backbone="msnet2d", max_disp=32)).save_pretrained(models[-1])
+    return recipe, models
+
+
+def test_held_out_by_range_scores_a_larger_held_out_set_and_counts_pair_wins(tmp_path, monkeypatch, capsys):
+    ho = load()
+    monkeypatch.chdir(tmp_path)
+    recipe, models = tiny_recipe_and_models(tmp_path)
     out = tmp_path / "ho.json"
     ho.main(["--recipe", str(recipe), "--models", *models, "--mask-max", "32", "--test-pairs", "3",
              "--threads", str(torch.get_num_threads()), "--json", str(out)])  # keep the suite's thread count
@@ -65,24 +71,18 @@ def test_pair_wins_skip_pairs_without_ground_truth():
 
 
 def test_input_scale_is_passed_to_the_predictor_and_recorded(tmp_path, monkeypatch, capsys):
-    from sg_stereo import SGConfig, SGStereoModel
-
     ho = load()
     monkeypatch.chdir(tmp_path)
-    recipe = tmp_path / "recipe.yaml"
-    recipe.write_text("backbone: msnet2d\nmax_disp: 32\ndataset: synthetic\nsynthetic_pairs: 1\nsynthetic_test_pairs: 2\n"
-                      "synthetic_size: [64, 128]\nsynthetic_max_disp: 12\nsynthetic_seed: 4\n")
-    torch.manual_seed(0)
-    SGStereoModel(SGConfig(backbone="msnet2d", max_disp=32)).save_pretrained(tmp_path / "m")
+    recipe, (model,) = tiny_recipe_and_models(tmp_path, seeds=(0,), train_pairs=1, max_disp=12)
     rows = {}
     for scale in ("1", "2"):
         out = tmp_path / f"ho{scale}.json"
-        ho.main(["--recipe", str(recipe), "--models", str(tmp_path / "m"), "--mask-max", "32", "--input-scale", scale,
+        ho.main(["--recipe", str(recipe), "--models", model, "--mask-max", "32", "--input-scale", scale,
                  "--threads", str(torch.get_num_threads()), "--json", str(out)])
         rows[scale] = json.loads(out.read_text())["rows"][0]
     assert rows["1"]["input_scale"] == 1.0 and rows["2"]["input_scale"] == 2.0
     assert rows["1"]["per_pair_epe"] != rows["2"]["per_pair_epe"]
     assert "input scale 2" in capsys.readouterr().out
     with pytest.raises(SystemExit) as e:
-        ho.main(["--recipe", str(recipe), "--models", str(tmp_path / "m"), "--input-scale", "8"])
+        ho.main(["--recipe", str(recipe), "--models", model, "--input-scale", "8"])
     assert e.value.code == 2 and "--input-scale" in capsys.readouterr().err
