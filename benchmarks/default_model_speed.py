@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import resource
 import statistics
 import subprocess
@@ -36,11 +37,8 @@ REFERENCE = {"backbone": "gwcnet-g", "max_disp": 96, "d_ext": 16}
 def split_spec(spec: str) -> tuple[str, float]:
     """``"MODEL@S"`` -> ``("MODEL", S)``; a spec without a numeric ``@`` suffix has input scale 1."""
     model, sep, scale = spec.rpartition("@")
-    if sep:
-        try:
-            return model, float(scale)
-        except ValueError:
-            pass
+    if sep and re.fullmatch(r"\d+(\.\d+)?", scale):
+        return model, float(scale)
     return spec, 1.0
 
 
@@ -50,7 +48,7 @@ def worker_spec(spec: str) -> str:
     model, scale = split_spec(spec)
     if model == "reference":
         return spec
-    return str(Path(model).resolve()) + (f"@{scale:g}" if scale != 1.0 else "")
+    return str(Path(model).resolve()) + (f"@{scale!r}" if scale != 1.0 else "")
 
 
 def worker(model_spec: str, repeats: int, threads: int) -> None:

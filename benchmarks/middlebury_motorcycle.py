@@ -452,7 +452,9 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
 
     h, w = gt.shape
     print(f"Middlebury Motorcycle {w}x{h} (scale {args.scale:g}), {int(np.isfinite(gt).sum())} pixels with ground truth; "
-          f"model {model} on {predictor.device}; {torch.get_num_threads()} threads; median of {args.repeats} after a warm-up")
+          f"model {model} on {predictor.device}"
+          + (f" at input scale {args.input_scale:g}" if args.input_scale != 1 else "")
+          + f"; {torch.get_num_threads()} threads; median of {args.repeats} after a warm-up")
     print()
     print(markdown_table(results))
     print()

@@ -20,6 +20,7 @@ def test_specs_split_into_model_and_input_scale(bench):
     assert bench.split_spec("reference") == ("reference", 1.0)
     assert bench.split_spec("pretrained/sg-stereo-synthetic@1.5") == ("pretrained/sg-stereo-synthetic", 1.5)
     assert bench.split_spec("models/run@v2") == ("models/run@v2", 1.0)  # a folder name with '@' stays whole
+    assert bench.split_spec("models/run@1_5") == ("models/run@1_5", 1.0)  # not a plain decimal: part of the name
 
 
 def test_workers_get_absolute_model_folders(bench, tmp_path, monkeypatch):

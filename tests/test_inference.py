@@ -134,9 +134,10 @@ def gwc_single(gwc, pair) -> PredictionResult:
 @pytest.mark.parametrize("scale", [2.0, 1.5, 0.5])
 def test_input_scale_runs_the_resized_pair_and_brings_the_maps_back(cheap, scale):
     left, right = rand_pair(40, 56, seed=3)
-    res = StereoPredictor(cheap, input_scale=scale, optimize=False).predict(left, right)
+    predictor = StereoPredictor(cheap, input_scale=scale, optimize=False)
+    res = predictor.predict(left, right)
     size = (round(40 * scale), round(56 * scale))
-    assert cheap.backbone.seen[0].shape[-2] >= size[0] and cheap.backbone.seen[0].shape[-1] >= size[1]
+    assert tuple(cheap.backbone.seen[0].shape[-2:]) == predictor.padded_size(*size)  # the resized pair, padded
     as_batch = lambda a: torch.from_numpy(a).permute(2, 0, 1)[None].float()  # noqa: E731
     mode = dict(mode="bicubic", align_corners=False) if scale > 1 else dict(mode="area")
     lx, rx = (F.interpolate(as_batch(a), size=size, **mode).clamp(0, 255) for a in (left, right))
@@ -158,6 +159,10 @@ def test_input_scale_divides_the_networks_disparity_by_the_factor():
     np.testing.assert_allclose(plain, 8.0, atol=1e-3)
     np.testing.assert_allclose(StereoPredictor(model, input_scale=2, optimize=False).predict(left, right).disparity, 4.0,
                                atol=1e-3)
+    # a narrow image: 5 columns at 0.5 become round(2.5) = 2, so the network saw the pair 0.4 times as wide
+    narrow = rand_pair(32, 5, seed=5)
+    np.testing.assert_allclose(StereoPredictor(model, input_scale=0.5, optimize=False).predict(*narrow).disparity,
+                               8.0 / 0.4, atol=1e-2)
     assert "input_scale=2" in repr(StereoPredictor(model, input_scale=2))
     assert "input_scale" not in repr(StereoPredictor(model))
 

@@ -97,6 +97,8 @@ class StereoPredictor:
             and memory and lowers the largest disparity the model can reach to ``(max_disp + d_ext) / factor``;
             on the shipped model 1.5 cuts the 96 px held-out set's bad-2 from 16.8 to 14.9 % and Motorcycle's from
             13.1 to 9.7 %, at 2.4x the time and 2x the memory (``docs/learning_curves.md``, "Input upscaling").
+            :meth:`padded_size` and :meth:`tiles` describe the network input, i.e. the resized pair, and a
+            static-size ONNX export must match the resized size.
 
     ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
     config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
@@ -261,16 +263,19 @@ class StereoPredictor:
         return self._infer_at_size(left, right)
 
     def _infer_rescaled(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`infer` with ``input_scale``: the pair resized by it, the maps resized back and divided by it."""
+        """:meth:`infer` with ``input_scale``: the pair resized by it, the maps resized back and divided by the
+        horizontal factor the network actually saw (``round(W * s) / W``, which differs from ``s`` on narrow images)."""
         s = self.input_scale
         height, width = left.shape[-2:]
         size = (max(1, round(height * s)), max(1, round(width * s)))
         mode = dict(mode="bicubic", align_corners=False) if s > 1 else dict(mode="area")
         with torch.inference_mode():
-            lx, rx = (torch.nn.functional.interpolate(x.float(), size=size, **mode).clamp_(0, 255) for x in (left, right))
+            lx, rx = (torch.nn.functional.interpolate(x.to(self.device).float(), size=size, **mode).clamp_(0, 255)
+                      for x in (left, right))
         disp, unc = self._infer_at_size(lx, rx)
+        factor = size[1] / width
         back = lambda m: torch.nn.functional.interpolate(m[:, None], size=(height, width), mode="bilinear",  # noqa: E731
-                                                         align_corners=False)[:, 0] / s
+                                                         align_corners=False)[:, 0] / factor
         return back(disp), back(unc)
 
     def _infer_at_size(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
