@@ -104,8 +104,12 @@ def main(argv: list[str] | None = None) -> None:
         m, scale = split_spec(spec)
         if m != "reference" and not (Path(m) / "config.json").is_file():
             p.error(f"{m} is neither 'reference' nor a save_pretrained directory")
-        if not 0.25 <= scale <= 4:
-            p.error(f"{spec}: the input scale after '@' must lie in [0.25, 4]")
+        from sg_stereo.inference.predictor import check_input_scale
+
+        try:
+            check_input_scale(scale)
+        except ValueError as e:
+            p.error(f"{spec}: the input scale after '@': {e}")
     if args.rounds < 1 or args.repeats < 1:
         p.error("--rounds and --repeats must be >= 1")
     results = {m: {"times": [], "peak_gb": 0.0} for m in args.models}

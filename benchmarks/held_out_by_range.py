@@ -119,8 +119,12 @@ def main(argv: list[str] | None = None) -> None:
             p.error(f"{m} is not a save_pretrained directory (no config.json)")
     if not 0 < args.top_fraction < 1:
         p.error(f"--top-fraction must lie in (0, 1), got {args.top_fraction}")
-    if not 0.25 <= args.input_scale <= 4:
-        p.error(f"--input-scale must lie in [0.25, 4], got {args.input_scale}")
+    from sg_stereo.inference.predictor import check_input_scale
+
+    try:
+        check_input_scale(args.input_scale)
+    except ValueError as e:
+        p.error(f"--input-scale: {e}")
 
     from sg_stereo.training.held_out import recipe_held_out_set
 

@@ -383,8 +383,12 @@ def parse_args(argv):
         p.error("--threads and --repeats must be >= 1")
     if not 0.05 <= args.scale <= 4.0:
         p.error("--scale must be between 0.05 and 4")
-    if not 0.25 <= args.input_scale <= 4.0:
-        p.error("--input-scale must be between 0.25 and 4")
+    from sg_stereo.inference.predictor import check_input_scale
+
+    try:
+        check_input_scale(args.input_scale)
+    except ValueError as e:
+        p.error(f"--input-scale: {e}")
     return args
 
 

@@ -99,7 +99,7 @@ def test_model_directory_without_config(images, tmp_path):
         (["--model", "{model}", "--colormap", "rainbow"], ["--colormap must be one of", "turbo"]),
         (["--model", "{model}", "--device", "nonsense"], ["--device nonsense"]),
         (["--model", "{model}", "--max-megapixels", "0"], ["--max-megapixels must be > 0"]),
-        (["--model", "{model}", "--input-scale", "0"], ["--input-scale must lie between 0.25 and 4"]),
+        (["--model", "{model}", "--input-scale", "0"], ["--input-scale: input_scale must be a number between 0.25 and 4"]),
     ],
 )
 def test_argument_errors_are_one_line(images, model_dir, extra, fragments):

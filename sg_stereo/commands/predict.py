@@ -270,8 +270,12 @@ def load_predictor(args: argparse.Namespace):
     check_device(args.device)
     if args.max_megapixels is not None and not args.max_megapixels > 0:
         raise UsageError(f"--max-megapixels must be > 0, got {args.max_megapixels:g}")
-    if not 0.25 <= args.input_scale <= 4:
-        raise UsageError(f"--input-scale must lie between 0.25 and 4, got {args.input_scale:g}")
+    from sg_stereo.inference.predictor import check_input_scale
+
+    try:
+        check_input_scale(args.input_scale)
+    except ValueError as exc:
+        raise UsageError(f"--input-scale: {exc}") from None
     if Path(args.model).suffix.lower() == ".onnx":
         if args.max_megapixels is not None:
             raise UsageError("--max-megapixels (tiled inference) needs a PyTorch model, not an .onnx file")

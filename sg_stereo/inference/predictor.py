@@ -56,6 +56,18 @@ def _resolve_dtype(dtype: torch.dtype | str | None) -> torch.dtype | None:
     return dtype
 
 
+#: The factors ``StereoPredictor(input_scale=...)`` accepts (inclusive).
+INPUT_SCALE_RANGE = (0.25, 4.0)
+
+
+def check_input_scale(value) -> float:
+    """``value`` as a float if it is a number within :data:`INPUT_SCALE_RANGE`, else a ``ValueError`` naming it."""
+    low, high = INPUT_SCALE_RANGE
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ValueError(f"input_scale must be a number between {low:g} and {high:g}, got {value!r}")
+    return float(value)
+
+
 class StereoPredictor:
     """Runs an :class:`~sg_stereo.SGStereoModel` on image pairs.
 
@@ -119,9 +131,7 @@ class StereoPredictor:
         retain_heap: bool = True,
         input_scale: float = 1.0,
     ) -> None:
-        if isinstance(input_scale, bool) or not isinstance(input_scale, (int, float)) or not 0.25 <= input_scale <= 4:
-            raise ValueError(f"input_scale must be a number between 0.25 and 4, got {input_scale!r}")
-        self.input_scale = float(input_scale)
+        self.input_scale = check_input_scale(input_scale)
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if max_megapixels is not None:
