@@ -332,3 +332,17 @@ def test_an_average_card_quotes_a_training_command_only_when_given(ship, tmp_pat
     card = (dest / "n" / "README.md").read_text()
     assert "trained with" not in card and ship.RUN_COMMAND not in card
     assert "No evaluation results." in card  # no held-out set given: no metrics claimed
+
+
+def test_an_average_of_a_run_that_has_not_ended_says_its_wall_time_is_not_recorded(ship, tmp_path, capsys):
+    """Checkpoints exported from a run still going (run 19's form): no ``end`` record, so no wall time to sum."""
+    dest, _, reports, labels, (run_a, step_a, run_b) = _averaged_setup(ship, tmp_path, capsys)
+    average = load_module(REPO / "scripts" / "average_models.py", "average_models")
+    avg = tmp_path / "scratch" / "avg_unfinished"
+    assert average.main([str(avg), str(step_a), str(run_b)]) == 0
+    capsys.readouterr()
+    assert ship.main([str(avg), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "u",
+                      *labels]) == 0, capsys.readouterr().err
+    card = (dest / "u" / "README.md").read_text()
+    assert "2 training runs: 25.0 min of optimiser steps (wall time not recorded" in card
+    assert "min wall time in all" not in card
