@@ -247,13 +247,22 @@ def motorcycle_options(report: dict) -> str:
     return " ".join(["python benchmarks/middlebury_motorcycle.py"] + options)
 
 
-def motorcycle_section(report: dict, candidates: Optional[int] = None) -> str:
+def motorcycle_section(report: dict, candidates: Optional[int] = None, also: tuple[dict, ...] = ()) -> str:
+    """The Motorcycle table of ``report``; each report in ``also`` (the same model run with another predictor option,
+    e.g. ``--input-scale``) adds a row of its own, named by the options that differ."""
     rows = ["| method | EPE (px) | bad-1 (%) | bad-2 (%) | bad-3 (%) | D1 (%) | time (s) |", "|---|---|---|---|---|---|---|"]
     for name, r in report["methods"].items():
         label = {"ours": "this model (float32)", "ours-bf16": "this model (bfloat16)",
                  "sgbm": "OpenCV SGBM (3-way), tuned on this pair",
                  "sgbm-untuned": "OpenCV SGBM (3-way), one setting for all pairs"}.get(name, name)
         rows.append(f"| {label} | {r['epe']:.2f} | {r['bad1']:.2f} | {r['bad2']:.2f} | {r['bad3']:.2f} | {r['d1']:.2f} | {r['time_s']:.2f} |")
+        if name == "ours":
+            for extra in also:
+                e = extra["methods"]["ours"]
+                option = ", ".join(f"{k} {extra.get(k, 1.0):g}" for k in ("scale", "input_scale")
+                                   if extra.get(k, 1.0) != report.get(k, 1.0))
+                rows.append(f"| this model (float32), {option} | {e['epe']:.2f} | {e['bad1']:.2f} | {e['bad2']:.2f} | "
+                            f"{e['bad3']:.2f} | {e['d1']:.2f} | {e['time_s']:.2f} |")
     h, w = report["size"]
     text = [
         "## Middlebury Motorcycle against SGBM",
@@ -269,7 +278,8 @@ def motorcycle_section(report: dict, candidates: Optional[int] = None) -> str:
         text += [f"Motorcycle is the report, never the choice: {candidates} candidate model{'s' if candidates != 1 else ''} "
                  "of this recipe's line (this one included) "
                  f"{'have' if candidates != 1 else 'has'} been scored on it, each once, after it was chosen on the "
-                 "synthetic held-out sets.", ""]
+                 "synthetic held-out sets." + (" The rows with an option are the same model run with that predictor "
+                                               "option, after it was chosen." if also else ""), ""]
     bf16 = report["methods"].get("ours-bf16")
     if bf16:
         text += [f"bfloat16 moves the disparities by {bf16['mean_abs_diff_to_fp32']:.3f} px on average "
@@ -407,14 +417,28 @@ def main(argv=None) -> int:
                    help="how the checkpoint was chosen on the held-out sets: a text, or the path of a text file")
     p.add_argument("--motorcycle-candidates", type=int, default=None,
                    help="how many candidate models of this line have been scored on Motorcycle (stated in the card)")
+    p.add_argument("--motorcycle-also-json", type=Path, action="append", default=[],
+                   help="a further benchmarks/middlebury_motorcycle.py --json output of the same model with another "
+                        "--scale or --input-scale (repeatable): one more row each")
     p.add_argument("--speed-json", type=Path, default=None, help="benchmarks/default_model_speed.py --json output")
     p.add_argument("--init-label", default=None,
                    help="how the card names the model the run started from, in place of its init_from path (needed "
                         "when that path lies outside the repository)")
     args = p.parse_args(argv)
-    for extra in (*args.held_out_json, args.speed_json, args.motorcycle_json):
+    for extra in (*args.held_out_json, *args.motorcycle_also_json, args.speed_json, args.motorcycle_json):
         if extra is not None and not extra.is_file():
             print(f"error: no file {extra}", file=sys.stderr)
+            return 2
+    main_report = json.loads(args.motorcycle_json.read_text())
+    args.also_reports = [json.loads(path.read_text()) for path in args.motorcycle_also_json]
+    for path, extra in zip(args.motorcycle_also_json, args.also_reports):
+        if extra.get("model") != main_report.get("model"):
+            print(f"error: {path} scored {extra.get('model')}, not {main_report.get('model')} (--motorcycle-json's model)",
+                  file=sys.stderr)
+            return 2
+        if all(extra.get(k, 1.0) == main_report.get(k, 1.0) for k in ("scale", "input_scale")):
+            print(f"error: {path} has the same --scale and --input-scale as --motorcycle-json: not another option",
+                  file=sys.stderr)
             return 2
     labels = {}
     for item in args.label:
@@ -475,7 +499,7 @@ def report_sections(args, labels: dict[str, str], selection: Optional[str], repo
                 for i, path in enumerate(args.held_out_json)]
     if selection:
         sections.append(selection.rstrip() + "\n")
-    sections.append(motorcycle_section(report, args.motorcycle_candidates))
+    sections.append(motorcycle_section(report, args.motorcycle_candidates, tuple(args.also_reports)))
     if args.speed_json is not None:
         sections.append(speed_section(json.loads(args.speed_json.read_text()), labels))
     return sections

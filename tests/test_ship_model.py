@@ -346,3 +346,31 @@ def test_an_average_of_a_run_that_has_not_ended_says_its_wall_time_is_not_record
     card = (dest / "u" / "README.md").read_text()
     assert "2 training runs: 25.0 min of optimiser steps (wall time not recorded" in card
     assert "min wall time in all" not in card
+
+
+def test_a_further_motorcycle_report_of_the_same_model_adds_a_row_named_by_its_option(ship, tmp_path, capsys):
+    dest, avg, reports, labels, _ = _averaged_setup(ship, tmp_path, capsys)
+    main = json.loads(reports["motorcycle"].read_text())
+    main["model"] = str(avg)
+    reports["motorcycle"].write_text(json.dumps(main))
+    scaled = tmp_path / "motorcycle_s15.json"
+    row = dict(_metrics(1.25), time_s=20.0)
+    scaled.write_text(json.dumps(dict(main, input_scale=1.5, methods=dict(main["methods"], ours=row))))
+    base = [str(avg), "--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "s",
+            "--motorcycle-candidates", "2", *labels]
+    assert ship.main(base + ["--motorcycle-also-json", str(scaled)]) == 0, capsys.readouterr().err
+    card = (dest / "s" / "README.md").read_text()
+    lines = card.splitlines()
+    i = lines.index("| this model (float32) | 1.50 | 30.00 | 20.00 | 12.00 | 10.00 | 10.00 |")
+    assert lines[i + 1] == "| this model (float32), input_scale 1.5 | 1.25 | 30.00 | 20.00 | 12.00 | 10.00 | 20.00 |"
+    assert "The rows with an option are the same model run with that predictor option" in card
+    # another model's report, or one with the same options, is refused with one line
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(dict(main, model="elsewhere", input_scale=1.5)))
+    same = tmp_path / "same.json"
+    same.write_text(json.dumps(main))
+    capsys.readouterr()
+    assert ship.main(base + ["--motorcycle-also-json", str(other)]) == 2
+    assert "not " + str(avg) in capsys.readouterr().err
+    assert ship.main(base + ["--motorcycle-also-json", str(same)]) == 2
+    assert "not another option" in capsys.readouterr().err
