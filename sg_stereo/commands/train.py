@@ -98,7 +98,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             return "n/a" if not m else f"{m['epe']:.3f} px (D1 {m['d1']:.2f} %, bad-3 {m['bad3']:.2f} %)"
 
         print(f"\nmodel written to {result['output_dir']} after {result['step']} steps "
-              f"({result['wall_seconds']:.0f} s in all, {result['train_seconds']:.0f} s training)")
+              f"({result['wall_seconds']:.0f} s in all, {result['train_seconds']:.0f} s training"
+              + (f", {result['stopped_seconds']:.0f} s stopped" if result.get("stopped_seconds", 0) >= 1 else "")
+              + ")")
         print(f"held-out EPE before training: {epe(result['initial_metrics'])}")
         print(f"held-out EPE after training:  {epe(result['metrics'])}")
         constant = (result.get("constant_prediction") or {}).get("all")

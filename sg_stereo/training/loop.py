@@ -40,45 +40,49 @@ def _train(cfg: TrainingConfig) -> dict[str, Any]:
     model.train()
     bar = _progress_bar(run)
     window = LossWindow(acc.device)
-    while state.step < run.total_steps:
-        for batch in run.batches():
-            with acc.accumulate(model):
-                if run.self_supervised is not None:
-                    loss, parts = self_supervised_loss(model, batch["left"], batch["right"], run.self_supervised, run.teacher)
-                    if state.step % cfg.logging_every == 0 and acc.sync_gradients:
-                        run.run_log.log({"step": state.step, "event": "self_supervised", **parts})
-                else:
-                    loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"],
-                                 loss_settings=step_loss_settings(cfg, state.step)).loss
-                if cfg.detect_anomaly and not loss.isfinite().item():  # a host sync per step: only on request
-                    raise FloatingPointError(f"non-finite training loss {loss.item()} at step {state.step}")
-                acc.backward(loss)
-                if acc.sync_gradients and cfg.max_grad_norm:
-                    acc.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-                run.optimizer.step()
-                run.optimizer.zero_grad(set_to_none=True)
-            window.add(loss, run.pairs_per_batch)
-            state.batch_in_epoch += 1
-            state.pairs_seen += run.pairs_per_batch
-            if not acc.sync_gradients:
-                continue  # accumulating: not an optimiser step yet
-            if not acc.optimizer_step_was_skipped:
-                run.scheduler.step()
-            state.advance(run.batches_per_epoch)
-            if state.step % cfg.logging_every == 0 or state.step == run.total_steps:
-                run.log_window(window, bar)
-            paused = time.perf_counter()
-            if run.checkpoint_every and state.step % run.checkpoint_every == 0:
-                run.checkpoint()
-            if run.eval_every and state.step % run.eval_every == 0 and state.step < run.total_steps:
-                state.last_metrics = run.evaluate(f"step{state.step}")
-                run.write_model(state.last_metrics)
-            window.pause(time.perf_counter() - paused)  # pairs/s counts training time only
-            if bar is not None:
-                bar.update(1)
-            if state.step >= run.total_steps:
-                break
-    return finish(run, window, bar)
+    try:
+        while state.step < run.total_steps:
+            for batch in run.batches():
+                with acc.accumulate(model):
+                    if run.self_supervised is not None:
+                        loss, parts = self_supervised_loss(model, batch["left"], batch["right"], run.self_supervised,
+                                                           run.teacher)
+                        if state.step % cfg.logging_every == 0 and acc.sync_gradients:
+                            run.run_log.log({"step": state.step, "event": "self_supervised", **parts})
+                    else:
+                        loss = model(batch["left"], batch["right"], disparity=batch["disparity"], valid=batch["valid"],
+                                     loss_settings=step_loss_settings(cfg, state.step)).loss
+                    if cfg.detect_anomaly and not loss.isfinite().item():  # a host sync per step: only on request
+                        raise FloatingPointError(f"non-finite training loss {loss.item()} at step {state.step}")
+                    acc.backward(loss)
+                    if acc.sync_gradients and cfg.max_grad_norm:
+                        acc.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                    run.optimizer.step()
+                    run.optimizer.zero_grad(set_to_none=True)
+                window.add(loss, run.pairs_per_batch)
+                state.batch_in_epoch += 1
+                state.pairs_seen += run.pairs_per_batch
+                if not acc.sync_gradients:
+                    continue  # accumulating: not an optimiser step yet
+                if not acc.optimizer_step_was_skipped:
+                    run.scheduler.step()
+                state.advance(run.batches_per_epoch)
+                if state.step % cfg.logging_every == 0 or state.step == run.total_steps:
+                    run.log_window(window, bar)
+                paused = window.clock()
+                if run.checkpoint_every and state.step % run.checkpoint_every == 0:
+                    run.checkpoint()
+                if run.eval_every and state.step % run.eval_every == 0 and state.step < run.total_steps:
+                    state.last_metrics = run.evaluate(f"step{state.step}")
+                    run.write_model(state.last_metrics)
+                window.pause(window.clock() - paused)  # pairs/s counts training time only
+                if bar is not None:
+                    bar.update(1)
+                if state.step >= run.total_steps:
+                    break
+        return finish(run, window, bar)
+    finally:
+        window.clock.close()  # also when the loop raises
 
 
 def step_loss_settings(cfg: TrainingConfig, step: int) -> dict[str, Any] | None:
@@ -123,7 +127,9 @@ def finish(run: Run, window: LossWindow, bar) -> dict[str, Any]:
     cfg, acc, state = run.cfg, run.accelerator, run.state
     if bar is not None:
         bar.close()
-    state.train_seconds += time.perf_counter() - window.t0 if window.batches else 0.0
+    state.train_seconds += window.elapsed() if window.batches else 0.0
+    stopped = window.clock.stopped_seconds
+    window.clock.close()
     if run.checkpoint_every and state.step % run.checkpoint_every != 0 and state.step > (run.resumed_step or 0):
         run.checkpoint()
     final = state.last_metrics = run.evaluate("final")
@@ -139,7 +145,9 @@ def finish(run: Run, window: LossWindow, bar) -> dict[str, Any]:
     if run.is_main:
         (output_dir / "logs").mkdir(parents=True, exist_ok=True)
         (output_dir / "logs" / "ranks.json").write_text(json.dumps(ranks, indent=2) + "\n")
-        run.run_log.log({"step": state.step, "event": "end", "wall_seconds": round(time.perf_counter() - run.t_start, 2)})
+        wall = time.perf_counter() - run.t_start
+        run.run_log.log({"step": state.step, "event": "end", "wall_seconds": round(wall, 2),
+                         "stopped_seconds": round(stopped, 2)})
         if cfg.push_to_hub:
             logger.info("pushing %s to the Hub repo %s", output_dir, cfg.push_to_hub)
             push_model_to_hub(run.unwrapped, card, cfg.push_to_hub, private=cfg.hub_private)
@@ -150,6 +158,7 @@ def finish(run: Run, window: LossWindow, bar) -> dict[str, Any]:
         "metrics": final, "initial_metrics": state.initial_metrics, "final_loss": run.last_loss,
         "constant_prediction": constant,
         "train_seconds": state.train_seconds, "wall_seconds": time.perf_counter() - run.t_start,
+        "stopped_seconds": stopped,
         "resumed_from": str(run.resume_from) if run.resume_from else None, "resumed_step": run.resumed_step,
         "num_processes": acc.num_processes, "parameters_in_sync": ranks["in_sync"], "is_main_process": run.is_main,
     }

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import threading
 import time
 from pathlib import Path
 from typing import Any, Optional
@@ -69,15 +70,85 @@ class RunLogger:
             self.tb.close()
 
 
-class LossWindow:
-    """The training loss summed on the device between two logging steps (no host sync per step)."""
+class ActiveClock:
+    """A monotonic clock (seconds) that leaves out the time the process was stopped (SIGSTOP, Ctrl-Z):
+    ``time.perf_counter`` runs on through a stop, so a run paused while other work used the machine would
+    count the pause as training.
 
-    def __init__(self, device) -> None:
+    A daemon thread wakes every ``tick`` seconds. A wake more than ``gap`` seconds after the one before, over
+    which the process used almost no CPU time (under a quarter of the interval: a process held up by its own
+    work, e.g. a call that keeps the GIL, uses CPU meanwhile), means the process did not run: the interval's
+    excess over ``gap`` is counted as stopped. So each stop is counted short by at most ``gap``. A late
+    interval not yet seen by the thread is counted at once; the clock stands still over it and never runs
+    backwards. Each process of a multi-process run has its own clock: a rank that waits in a collective for a
+    stopped rank counts that wait as training.
+
+    ``timer`` and ``cpu_timer`` (``time.perf_counter``, ``time.process_time``) and ``start=False`` (no thread;
+    call :meth:`tick`) are for tests."""
+
+    def __init__(self, tick: float = 0.5, gap: float = 5.0, timer=time.perf_counter, cpu_timer=time.process_time,
+                 start: bool = True) -> None:
+        if not 0 < tick < gap:
+            raise ValueError(f"ActiveClock needs 0 < tick < gap, got tick={tick}, gap={gap}")
+        self.tick_seconds, self.gap = tick, gap
+        self._timer, self._cpu_timer = timer, cpu_timer
+        self._stopped = 0.0
+        self._lock = threading.Lock()
+        self._last, self._last_cpu = timer(), cpu_timer()
+        self._halt = threading.Event()
+        self._thread = None
+        if start:
+            self._thread = threading.Thread(target=self._watch, name="sg_stereo-active-clock", daemon=True)
+            self._thread.start()
+
+    def _unseen(self, now: float, cpu: float) -> float:
+        """Stopped seconds since the last wake (lock held)."""
+        late = now - self._last
+        if late <= self.gap or cpu - self._last_cpu >= 0.25 * late:
+            return 0.0
+        return late - self.gap
+
+    def tick(self) -> None:
+        """One wake of the watcher: count the interval since the last one, start the next."""
+        with self._lock:
+            now, cpu = self._timer(), self._cpu_timer()
+            self._stopped += self._unseen(now, cpu)
+            self._last, self._last_cpu = now, cpu
+
+    def _watch(self) -> None:
+        while not self._halt.wait(self.tick_seconds):
+            self.tick()
+
+    def __call__(self) -> float:
+        with self._lock:
+            now = self._timer()
+            return now - self._stopped - self._unseen(now, self._cpu_timer())
+
+    @property
+    def stopped_seconds(self) -> float:
+        """Seconds the process was stopped since the clock started."""
+        with self._lock:
+            return self._stopped + self._unseen(self._timer(), self._cpu_timer())
+
+    def close(self) -> None:
+        """Stop the watcher thread (safe to call more than once)."""
+        self._halt.set()
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+
+
+class LossWindow:
+    """The training loss summed on the device between two logging steps (no host sync per step), and the
+    training time of the window on an :class:`ActiveClock` (time the process was stopped is not training)."""
+
+    def __init__(self, device, clock: Optional[ActiveClock] = None) -> None:
         import torch
 
+        self.clock = clock if clock is not None else ActiveClock()
         self.total = torch.zeros((), device=device)
         self.batches, self.pairs = 0, 0
-        self.t0 = time.perf_counter()
+        self.t0 = self.clock()
 
     def add(self, loss, pairs: int) -> None:
         self.total += loss.detach().float()
@@ -88,12 +159,16 @@ class LossWindow:
         """Leave ``seconds`` (checkpoints, evaluations) out of the pairs/s rate."""
         self.t0 += seconds
 
+    def elapsed(self) -> float:
+        """Training seconds since the window opened."""
+        return self.clock() - self.t0
+
     def close(self, accelerator) -> tuple[float, float, float]:
         """``(mean loss over processes, seconds, pairs/s)`` of the window, then start a new one."""
         mean = accelerator.reduce(self.total / max(1, self.batches), reduction="mean").item()
-        elapsed = time.perf_counter() - self.t0
+        elapsed = self.elapsed()
         rate = self.pairs / max(elapsed, 1e-9)
         self.total.zero_()
         self.batches, self.pairs = 0, 0
-        self.t0 = time.perf_counter()
+        self.t0 = self.clock()
         return mean, elapsed, rate
