@@ -393,7 +393,8 @@ def average_section(average: dict, provenance: Optional[str] = None, command: Op
         lines += [provenance.strip(), ""]
     trained = sum(1 for i in ingredients if i["accumulated"] is None)
     wall = (f", {average['wall'] / 60:.1f} min wall time in all (set generation and evaluations included)" if average["wall"]
-            else " (wall time not recorded: a run logs it when it ends, and a run averaged here had not ended)")
+            else " (wall time not recorded: a run logs it when it ends, and a model averaged here was exported from a "
+            "checkpoint before that)")
     lines += [f"The {trained} fine-tuned models come from {average['runs']} training run{'s' if average['runs'] != 1 else ''}: "
               f"{average['own'] / 60:.1f} min of optimiser steps{wall}, on 2 CPU cores.", ""]
     return "\n".join(lines)
