@@ -17,10 +17,12 @@ errors by range, with ``--speed-json`` (``benchmarks/default_model_speed.py``) t
 text or a file) says how the checkpoint was chosen on the held-out sets, and ``--motorcycle-candidates N`` how
 many candidates have been scored on Motorcycle, which the card must state. The Motorcycle section quotes the
 benchmark's options as its JSON records them (repeats, scale, threads, bf16, untuned SGBM).
-``eval_results.json`` gains ``accumulated_train_seconds``: this run's training time plus that of the
-models it started from (``init_from``, followed through exported checkpoints to the first model that
-records its own accumulated total), so the hours add up
-across the sessions that fine-tune the shipped model in turn. The directory must stay under 30 MB (checked).
+``eval_results.json`` gains ``accumulated_train_seconds``: this run's training time plus the hours behind the
+model it started from, so the hours add up across the sessions that fine-tune the shipped model in turn. A run
+records those hours when it begins (``init_model`` in its ``eval_results.json``: the start's weight digest and
+seconds), since the folder it started from (``pretrained/<name>``) is later replaced by the models it trains; runs
+written before that record are followed through ``init_from`` (and exported checkpoints) to the first model that
+records its own accumulated total (``sg_stereo/training/accounting.py``). The directory must stay under 30 MB (checked).
 
 The shipped copy names its start (``init_from`` in ``training_config.json`` and in the card) without a machine
 path: a start inside the repository, or inside the folder above ``--dest``, is written relative to it
@@ -58,6 +60,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from sg_stereo.pretrained import DEFAULT_MODEL_NAME  # noqa: E402
+from sg_stereo.training import accounting  # noqa: E402
 
 FILES = ("config.json", "model.safetensors", "README.md", "training_config.json", "eval_results.json")
 #: what a ``scripts/average_models.py`` output holds
@@ -97,63 +100,17 @@ def training_section(run: Path, command: str, provenance: Optional[str] = None) 
     return "\n".join(lines + [""])
 
 
-def _run_key(model: Path):
-    """The training run that ``model``'s recorded seconds belong to. A run's folder and its exported steps carry the
-    same log up to their step, so the first record of ``logs/train_log.jsonl`` (the run's start, with its time) names
-    the run; a model without a log is its own run."""
-    log = model / "logs" / "train_log.jsonl"
-    if log.is_file():
-        with log.open() as f:
-            first = f.readline().strip()
-        if first:
-            record = json.loads(first)
-            if record.get("event") == "start" and record.get("time") is not None:
-                return ("run started at", float(record["time"]))
-    return model.resolve()
-
-
-def _merge(*parts: dict) -> dict:
-    """Per-run seconds of several models: a run reached twice (a run and its exported step) counts its larger figure."""
-    merged: dict = {}
-    for part in parts:
-        for key, seconds in part.items():
-            merged[key] = max(merged.get(key, 0.0), seconds)
-    return merged
-
-
-def training_contributions(model: Path, seen: frozenset = frozenset(), root: Path = REPO) -> dict[Path, float]:
-    """The training seconds behind ``model`` (a run folder, an exported checkpoint or a shipped model with an
-    ``eval_results.json``), by run: a model that records ``accumulated_train_seconds`` is one entry with that total;
-    any other adds its own ``train_seconds`` (under :func:`_run_key`) to those of the model its ``init_from`` names.
-    Empty where nothing is recorded; a cycle of starts stops where it closes. A relative ``init_from`` is read
-    against the working directory, else ``root`` (the folder that holds ``pretrained/``)."""
-    results = model / "eval_results.json"
-    if not results.is_file() or model.resolve() in seen:
-        return {}
-    r = json.loads(results.read_text())
-    if r.get("accumulated_train_seconds") is not None:
-        return {model.resolve(): float(r["accumulated_train_seconds"])}
-    own = {_run_key(model): float(r.get("train_seconds") or 0.0)}
-    return _merge(own, _init_contributions(model, seen | {model.resolve()}, root))
-
-
-def _resolve(path: str, root: Path = REPO) -> Path:
-    """A model path as a tool recorded it: absolute as it is; relative to the working directory if it exists there,
-    else to ``root`` (the folder that holds ``pretrained/``: the repository)."""
-    p = Path(path)
-    return p if p.is_absolute() or p.exists() else root / p
-
-
-def _init_contributions(model: Path, seen: frozenset = frozenset(), root: Path = REPO) -> dict[Path, float]:
-    """:func:`training_contributions` of the model ``model``'s run started from (its ``init_from``), empty without one."""
-    cfg = model / "training_config.json"
-    init = json.loads(cfg.read_text()).get("init_from") if cfg.is_file() else None
-    return training_contributions(_resolve(init, root), seen, root) if init else {}
+def training_contributions(model: Path, seen: frozenset = frozenset(), root: Path = REPO) -> dict:
+    """The training seconds behind ``model``, by run and start (:func:`sg_stereo.training.accounting.training_contributions`;
+    a relative ``init_from`` of a model written before runs recorded their start is read against the working
+    directory, else ``root``)."""
+    return accounting.training_contributions(model, seen, root)
 
 
 def _init_seconds(model: Path, seen: frozenset = frozenset()) -> float:
-    """Training seconds of the model ``model``'s run started from (its ``init_from``), 0 without one."""
-    return sum(_init_contributions(model, seen).values())
+    """Training seconds behind the model that ``model``'s run started from (its ``init_model`` record, else its
+    ``init_from``), 0 without one."""
+    return sum(accounting.start_contributions(model, seen, REPO).values())
 
 
 def accumulated_seconds(run: Path) -> tuple[float, float]:
@@ -328,7 +285,7 @@ def read_average(avg: Path, labels: dict[str, str], dest: Path) -> dict:
     root = dest.resolve().parent
     ingredients = []
     for path, weight in zip(models, weights):
-        model = _resolve(path, root)
+        model = accounting.resolve_model_path(path, root)
         for f in ("config.json", "eval_results.json"):
             if not (model / f).is_file():
                 raise ValueError(f"the averaged model {path} has no {f}: its training time and settings cannot be stated")
@@ -343,11 +300,11 @@ def read_average(avg: Path, labels: dict[str, str], dest: Path) -> dict:
                             "accumulated": results.get("accumulated_train_seconds"), "step": results.get("step"),
                             "seconds": float(results.get("train_seconds") or 0.0), "seed": training.get("seed"),
                             "lr": training.get("lr"), "config": json.loads((model / "config.json").read_text())})
-    contributions = _merge(*(training_contributions(i["model"], root=root) for i in ingredients))
+    contributions = accounting.merge(*(training_contributions(i["model"], root=root) for i in ingredients))
     runs: dict = {}  # each run's longest-trained model: the run's own folder where it is averaged too
     for i in ingredients:
         if i["accumulated"] is None:
-            key = _run_key(i["model"])
+            key = accounting.run_key(i["model"])
             if key not in runs or i["seconds"] > runs[key]["seconds"]:
                 runs[key] = i
     walls = [_wall_seconds(i["model"]) for i in runs.values()]

@@ -374,3 +374,34 @@ def test_a_further_motorcycle_report_of_the_same_model_adds_a_row_named_by_its_o
     assert "not " + str(avg) in capsys.readouterr().err
     assert ship.main(base + ["--motorcycle-also-json", str(same)]) == 2
     assert "not another option" in capsys.readouterr().err
+
+
+def test_hours_come_from_the_start_each_run_recorded_not_from_what_its_start_holds_now(ship, tmp_path, capsys):
+    """Run 19's form: fine-tunes of pretrained/m, one of whose averages was shipped into pretrained/m itself. A later
+    average of the same runs' checkpoints must count the start as it was when they began (their init_model records),
+    not the folder's new total, which already holds those runs."""
+    from sg_stereo.training import accounting
+
+    dest, _, reports, labels, runs = _averaged_setup(ship, tmp_path, capsys)
+    start = {"weights_sha256": accounting.weights_sha256(dest / "m"), "train_seconds": 7200.0}
+    for run in runs:
+        results = json.loads((run / "eval_results.json").read_text())
+        (run / "eval_results.json").write_text(json.dumps(dict(results, init_model=start)))
+    average = load_module(REPO / "scripts" / "average_models.py", "average_models")
+    first, later = tmp_path / "scratch" / "first", tmp_path / "scratch" / "later"
+    assert average.main([str(first), str(runs[0]), str(runs[2])]) == 0
+    assert average.main([str(later), *map(str, runs)]) == 0
+    capsys.readouterr()
+    args = ["--motorcycle-json", str(reports["motorcycle"]), "--dest", str(dest), "--name", "m", *labels]
+    assert ship.main([str(first), *args]) == 0, capsys.readouterr().err  # replaces pretrained/m
+    shipped = json.loads((dest / "m" / "eval_results.json").read_text())["accumulated_train_seconds"]
+    assert shipped == pytest.approx(7200.0 + 1200.0 + 900.0)  # run A once (its step 300 is part of it), run B
+    assert accounting.weights_sha256(dest / "m") != start["weights_sha256"]
+    assert ship.main([str(later), *args]) == 0, capsys.readouterr().err
+    assert json.loads((dest / "m" / "eval_results.json").read_text())["accumulated_train_seconds"] == pytest.approx(shipped)
+    # a run written before runs recorded their start follows init_from to the folder's new total
+    legacy = _fake_run(tmp_path / "legacy", str(dest / "m"), 100.0)
+    assert ship.accumulated_seconds(legacy) == (100.0, pytest.approx(shipped + 100.0))
+    results = json.loads((legacy / "eval_results.json").read_text())
+    (legacy / "eval_results.json").write_text(json.dumps(dict(results, init_model=start)))
+    assert ship.accumulated_seconds(legacy) == (100.0, pytest.approx(7200.0 + 100.0))

@@ -297,6 +297,48 @@ def test_init_from_saved_and_official_checkpoints_and_push(uninterrupted, data, 
         train(tiny(tmp_path / "missing", data["small"], init_from=str(tmp_path / "nothing.ckpt"), max_steps=0))
 
 
+def test_a_run_records_its_start_so_its_hours_survive_the_start_being_replaced(uninterrupted, data, tmp_path):
+    """A run from a model records the start's weight digest and hours when it begins. The folder it started from is
+    then replaced (as pretrained/<name> is by the shipped result of that very run); the resumed run, its exported
+    step and the hours behind them still name the start as it was, instead of counting the run twice."""
+    from sg_stereo.training import accounting
+    from sg_stereo.training.checkpoints import export_checkpoint, latest_checkpoint
+
+    cfg, result, out = uninterrupted
+    start = tmp_path / "pretrained" / "m"
+    shutil.copytree(out, start, ignore=shutil.ignore_patterns("checkpoints", "logs"))
+    results = json.loads((start / "eval_results.json").read_text())
+    (start / "eval_results.json").write_text(json.dumps(dict(results, accumulated_train_seconds=7200.0)))
+    sha = accounting.weights_sha256(start)
+    run = tmp_path / "fine_tune"
+    train(tiny(run, data["small"], init_from=str(start), max_steps=2, checkpoint_every="1", resume="latest",
+               eval_max_pairs=2))
+    record = json.loads((run / "eval_results.json").read_text())["init_model"]
+    assert record == {"weights_sha256": sha, "train_seconds": 7200.0}
+    # the run is shipped into the folder it started from: other weights, a total that already holds the run
+    first = json.loads((run / "eval_results.json").read_text())["train_seconds"]
+    shutil.copy2(run / "model.safetensors", start / "model.safetensors")
+    (start / "eval_results.json").write_text(json.dumps({"train_seconds": first, "accumulated_train_seconds": 7200.0 + first}))
+    assert accounting.weights_sha256(start) != sha
+    resumed = train(tiny(run, data["small"], init_from=str(start), max_steps=3, checkpoint_every="1", resume="latest",
+                         eval_max_pairs=2))
+    assert resumed["resumed_step"] == 2
+    done = json.loads((run / "eval_results.json").read_text())
+    assert done["init_model"] == record
+    exported = export_checkpoint(latest_checkpoint(run), tmp_path / "step1", evaluate=False)
+    assert exported["init_model"] == record
+    for model, seconds in ((run, done["train_seconds"]), (tmp_path / "step1", exported["train_seconds"])):
+        assert sum(accounting.training_contributions(model).values()) == pytest.approx(7200.0 + seconds)
+    # a model written before runs recorded their start follows init_from to what the folder holds now
+    legacy = json.loads((tmp_path / "step1" / "eval_results.json").read_text())
+    del legacy["init_model"]
+    (tmp_path / "step1" / "eval_results.json").write_text(json.dumps(legacy))
+    assert sum(accounting.training_contributions(tmp_path / "step1").values()) == pytest.approx(
+        7200.0 + first + exported["train_seconds"])
+    # a run from random weights records no start
+    assert "init_model" not in json.loads((out / "eval_results.json").read_text())
+
+
 def _fake_kitti(root: Path, ids=(0, 1, 2), height: int = 60, width: int = 150) -> Path:
     """A KITTI 2015 layout of synthetic pairs with sparse ground truth (a third of the pixels), odd-sized
     like the real images (the predictor pads them)."""

@@ -53,6 +53,9 @@ class TrainerState:
     num_processes: int = 1
     initial_metrics: Optional[dict] = None
     last_metrics: Optional[dict] = None
+    #: The run's start as it was when the run began (:func:`sg_stereo.training.accounting.start_record`): the
+    #: digest of its weights and the training seconds behind it. None for a run from random weights.
+    init_model: Optional[dict] = None
 
     def state_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -272,6 +275,8 @@ def save_model_directory(model, cfg, state: TrainerState, metrics: Optional[dict
     (out / "training_config.json").write_text(json.dumps(settings, indent=2) + "\n")
     results = {"step": state.step, "epoch": state.epoch, "dataset": cfg.dataset, "eval_split": eval_split,
                "metrics": metrics, "initial_metrics": state.initial_metrics, "summary": summary}
+    if state.init_model is not None:
+        results["init_model"] = state.init_model
     results.update(extra or {})
     (out / "eval_results.json").write_text(json.dumps(results, indent=2) + "\n")
     card = card_for_training_run(model, settings, metrics, eval_split, step=state.step,

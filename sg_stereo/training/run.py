@@ -14,6 +14,7 @@ from typing import Any, Optional
 import torch
 
 from ..modeling_sg import count_parameters
+from .accounting import start_record
 from .arguments import MAIN_JOB_STEPS, TrainingConfig
 from .checkpoints import (CorruptCheckpointError, TrainerState, accelerate_state_dir, next_checkpoint_number,
                           read_trainer_state, resumable_checkpoint, save_checkpoint, save_model_directory,
@@ -293,6 +294,8 @@ def start_run(cfg: TrainingConfig) -> Run:
             logger.warning("the checkpoint was written by %d process(es), this run has %d: the position inside the "
                            "epoch and the data order differ from an uninterrupted run", state.num_processes,
                            accelerator.num_processes)
+    else:
+        state.init_model = start_record(cfg.init_from)  # its hours, before the folder at init_from can change
     state.num_processes = accelerator.num_processes
     resumed_step = state.step if resume_from is not None else None
     run_log = RunLogger(Path(cfg.output_dir) / "logs", accelerator.is_main_process, cfg.report_to, keep_until_step=resumed_step)
