@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import json
 import logging
 import os
@@ -26,6 +25,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Optional
+
+from .accounting import file_sha256
 
 CHECKPOINT_STATE_FILE = "trainer_state.json"
 CHECKPOINT_MANIFEST_FILE = "manifest.json"
@@ -94,14 +95,6 @@ def latest_checkpoint(output_dir: str | os.PathLike) -> Optional[Path]:
     return complete[-1] if complete else None
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _checkpoint_files(path: Path) -> list[Path]:
     return sorted(p for p in path.rglob("*") if p.is_file() and p.name != CHECKPOINT_MANIFEST_FILE)
 
@@ -110,7 +103,7 @@ def write_manifest(path: str | os.PathLike) -> Path:
     """Write ``path/manifest.json``: the size and SHA-256 of every other file of the checkpoint (atomically,
     through a temporary file, so that a manifest on disk is always whole)."""
     path = Path(path)
-    files = {p.relative_to(path).as_posix(): {"size": p.stat().st_size, "sha256": _sha256(p)}
+    files = {p.relative_to(path).as_posix(): {"size": p.stat().st_size, "sha256": file_sha256(p)}
              for p in _checkpoint_files(path)}
     tmp = path / (CHECKPOINT_MANIFEST_FILE + ".tmp")
     tmp.write_text(json.dumps({"format": 1, "files": files}, indent=1) + "\n")
@@ -163,7 +156,7 @@ def verify_checkpoint(path: str | os.PathLike) -> Optional[str]:
             return f"{name} is missing"
         if f.stat().st_size != entry["size"]:
             return f"{name} has {f.stat().st_size} bytes, the manifest says {entry['size']}"
-        if _sha256(f) != entry["sha256"]:
+        if file_sha256(f) != entry["sha256"]:
             return f"{name} does not match its SHA-256 in the manifest"
     return None
 
