@@ -34,9 +34,12 @@ if str(REPO) not in sys.path:
 REFERENCE = {"backbone": "gwcnet-g", "max_disp": 96, "d_ext": 16}
 
 
-def split_spec(spec: str) -> tuple[str, float]:
-    """``"MODEL@S"`` -> ``("MODEL", S)``; a spec without a numeric ``@`` suffix has input scale 1."""
+def split_spec(spec: str) -> tuple[str, float | str]:
+    """``"MODEL@S"`` -> ``("MODEL", S)``, ``"MODEL@auto"`` -> ``("MODEL", "auto")``; a spec without a numeric or
+    ``auto`` suffix after ``@`` has input scale 1."""
     model, sep, scale = spec.rpartition("@")
+    if sep and scale == "auto":
+        return model, scale
     if sep and re.fullmatch(r"\d+(\.\d+)?", scale):
         return model, float(scale)
     return spec, 1.0
@@ -48,7 +51,7 @@ def worker_spec(spec: str) -> str:
     model, scale = split_spec(spec)
     if model == "reference":
         return spec
-    return str(Path(model).resolve()) + (f"@{scale!r}" if scale != 1.0 else "")
+    return str(Path(model).resolve()) + (f"@{scale}" if scale != 1.0 else "")
 
 
 def worker(model_spec: str, repeats: int, threads: int) -> None:

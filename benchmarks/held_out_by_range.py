@@ -31,7 +31,7 @@ if str(REPO) not in sys.path:
 
 
 def score(model_dir: str, dataset, mask_max: float, range_max: float, top_fraction: float, threads: int,
-          input_scale: float = 1.0) -> dict:
+          input_scale: float | str = 1.0) -> dict:
     import torch
 
     from sg_stereo import SGStereoModel, StereoPredictor
@@ -106,8 +106,9 @@ def main(argv: list[str] | None = None) -> None:
                    help="score this many held-out pairs instead of the recipe's synthetic_test_pairs (generated once "
                         "into their own cache folder; pair i is the same in every size, so the recipe's pairs come first; "
                         "without --train-pairs, the set is generated with 1 training pair, which this benchmark never reads)")
-    p.add_argument("--input-scale", type=float, default=1.0,
-                   help="run every model with StereoPredictor(input_scale=S) (default 1: the images as they are)")
+    p.add_argument("--input-scale", default="1",
+                   help="run every model with StereoPredictor(input_scale=S): a number, or 'auto' (default 1: the images "
+                        "as they are)")
     p.add_argument("--max-pairs", type=int, default=None, help="only the first N held-out pairs (a quick check)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", type=Path, default=None, help="write the rows here")
@@ -119,10 +120,10 @@ def main(argv: list[str] | None = None) -> None:
             p.error(f"{m} is not a save_pretrained directory (no config.json)")
     if not 0 < args.top_fraction < 1:
         p.error(f"--top-fraction must lie in (0, 1), got {args.top_fraction}")
-    from sg_stereo.inference.predictor import check_input_scale
+    from sg_stereo.inference.predictor import format_input_scale, parse_input_scale
 
     try:
-        check_input_scale(args.input_scale)
+        args.input_scale = parse_input_scale(args.input_scale)
     except ValueError as e:
         p.error(f"--input-scale: {e}")
 
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> None:
     high = range_max * (1 - args.top_fraction)
     print(f"{len(dataset)} held-out pairs of {args.recipe} ({root}), pixels 0 < gt < {args.mask_max:g}; "
           f"low: gt < 10 px, high: gt >= {high:g} px (top {args.top_fraction:.0%} of 0-{range_max:g}), float32, "
-          f"{args.threads} threads" + (f", input scale {args.input_scale:g}" if args.input_scale != 1 else ""))
+          f"{args.threads} threads" + (f", input scale {format_input_scale(args.input_scale)}" if args.input_scale != 1 else ""))
     print(format_rows(rows))
     print(format_edge_rows(rows))
     if len(rows) > 1:

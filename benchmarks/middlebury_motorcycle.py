@@ -56,7 +56,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from a clone without installing
     sys.path.insert(0, str(REPO))
 
-from sg_stereo.metrics import EDGE_RADIUS, edge_breakdown, image_metrics  # noqa: E402  (after the path set-up above)
+from sg_stereo.inference.predictor import format_input_scale  # noqa: E402  (after the path set-up above)
+from sg_stereo.metrics import EDGE_RADIUS, edge_breakdown, image_metrics  # noqa: E402
 
 METRICS = ("epe", "bad1", "bad2", "bad3", "d1")
 METRIC_HEADERS = {"epe": "EPE (px)", "bad1": "bad-1 (%)", "bad2": "bad-2 (%)", "bad3": "bad-3 (%)", "d1": "D1 (%)"}
@@ -365,9 +366,9 @@ def parse_args(argv):
     p.add_argument("--threads", type=int, default=2, help="PyTorch and OpenCV threads (default 2)")
     p.add_argument("--repeats", type=int, default=1, help="timed calls per method after one warm-up (median; default 1)")
     p.add_argument("--scale", type=float, default=1.0, help="resize the pair (and its disparities) by this factor (default 1)")
-    p.add_argument("--input-scale", type=float, default=1.0,
+    p.add_argument("--input-scale", default="1",
                    help="run our model with StereoPredictor(input_scale=S): the pair resized by S before the network, "
-                        "the disparities brought back (default 1: as they are); SGBM is not affected")
+                        "the disparities brought back, or 'auto' (default 1: as they are); SGBM is not affected")
     p.add_argument("--bf16", action="store_true",
                    help="also run our model in bfloat16 (row 'ours-bf16', its disparities compared with float32's)")
     p.add_argument("--lr-check", action="store_true",
@@ -383,10 +384,10 @@ def parse_args(argv):
         p.error("--threads and --repeats must be >= 1")
     if not 0.05 <= args.scale <= 4.0:
         p.error("--scale must be between 0.05 and 4")
-    from sg_stereo.inference.predictor import check_input_scale
+    from sg_stereo.inference.predictor import parse_input_scale
 
     try:
-        check_input_scale(args.input_scale)
+        args.input_scale = parse_input_scale(args.input_scale)
     except ValueError as e:
         p.error(f"--input-scale: {e}")
     return args
@@ -457,7 +458,7 @@ def _run(args, model: str, left: np.ndarray, right: np.ndarray, gt: np.ndarray) 
     h, w = gt.shape
     print(f"Middlebury Motorcycle {w}x{h} (scale {args.scale:g}), {int(np.isfinite(gt).sum())} pixels with ground truth; "
           f"model {model} on {predictor.device}"
-          + (f" at input scale {args.input_scale:g}" if args.input_scale != 1 else "")
+          + (f" at input scale {format_input_scale(args.input_scale)}" if args.input_scale != 1 else "")
           + f"; {torch.get_num_threads()} threads; median of {args.repeats} after a warm-up")
     print()
     print(markdown_table(results))

@@ -59,6 +59,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
+from sg_stereo.inference.predictor import format_input_scale  # noqa: E402
 from sg_stereo.pretrained import DEFAULT_MODEL_NAME  # noqa: E402
 from sg_stereo.training import accounting  # noqa: E402
 
@@ -193,7 +194,7 @@ def motorcycle_options(report: dict) -> str:
     """The ``middlebury_motorcycle.py`` options that shaped ``report``: those that differ from the benchmark's
     defaults, and the flags its extra rows imply (paths such as --model and --json left out)."""
     defaults = motorcycle_defaults()
-    options = [f"--{name.replace('_', '-')} {report[name]:g}" for name in ("scale", "input_scale", "threads", "repeats")
+    options = [f"--{name.replace('_', '-')} {format_input_scale(report[name])}" for name in ("scale", "input_scale", "threads", "repeats")
                if report.get(name, defaults[name]) != defaults[name]]
     if "ours-bf16" in report["methods"]:
         options.append("--bf16")
@@ -216,7 +217,7 @@ def motorcycle_section(report: dict, candidates: Optional[int] = None, also: tup
         if name == "ours":
             for extra in also:
                 e = extra["methods"]["ours"]
-                option = ", ".join(f"{k} {extra.get(k, 1.0):g}" for k in ("scale", "input_scale")
+                option = ", ".join(f"{k} {format_input_scale(extra.get(k, 1.0))}" for k in ("scale", "input_scale")
                                    if extra.get(k, 1.0) != report.get(k, 1.0))
                 rows.append(f"| this model (float32), {option} | {e['epe']:.2f} | {e['bad1']:.2f} | {e['bad2']:.2f} | "
                             f"{e['bad3']:.2f} | {e['d1']:.2f} | {e['time_s']:.2f} |")

@@ -19,6 +19,7 @@ def bench():
 def test_specs_split_into_model_and_input_scale(bench):
     assert bench.split_spec("reference") == ("reference", 1.0)
     assert bench.split_spec("pretrained/sg-stereo-synthetic@1.5") == ("pretrained/sg-stereo-synthetic", 1.5)
+    assert bench.split_spec("pretrained/sg-stereo-synthetic@auto") == ("pretrained/sg-stereo-synthetic", "auto")
     assert bench.split_spec("models/run@v2") == ("models/run@v2", 1.0)  # a folder name with '@' stays whole
     assert bench.split_spec("models/run@1_5") == ("models/run@1_5", 1.0)  # not a plain decimal: part of the name
 
@@ -29,6 +30,7 @@ def test_workers_get_absolute_model_folders(bench, tmp_path, monkeypatch):
     assert bench.worker_spec("reference") == "reference"
     assert bench.worker_spec("m") == str(tmp_path / "m")
     assert bench.worker_spec("m@1.5") == str(tmp_path / "m") + "@1.5"
+    assert bench.worker_spec("m@auto") == str(tmp_path / "m") + "@auto"
 
 
 @pytest.mark.parametrize("spec, message", [("reference@9", "input scale"), ("no/such/model@1.5", "neither")])

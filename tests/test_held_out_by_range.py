@@ -75,14 +75,15 @@ def test_input_scale_is_passed_to_the_predictor_and_recorded(tmp_path, monkeypat
     monkeypatch.chdir(tmp_path)
     recipe, (model,) = tiny_recipe_and_models(tmp_path, seeds=(0,), train_pairs=1, max_disp=12)
     rows = {}
-    for scale in ("1", "2"):
+    for scale in ("1", "2", "auto"):
         out = tmp_path / f"ho{scale}.json"
         ho.main(["--recipe", str(recipe), "--models", model, "--mask-max", "32", "--input-scale", scale,
                  "--threads", str(torch.get_num_threads()), "--json", str(out)])
         rows[scale] = json.loads(out.read_text())["rows"][0]
-    assert rows["1"]["input_scale"] == 1.0 and rows["2"]["input_scale"] == 2.0
+    assert rows["1"]["input_scale"] == 1.0 and rows["2"]["input_scale"] == 2.0 and rows["auto"]["input_scale"] == "auto"
     assert rows["1"]["per_pair_epe"] != rows["2"]["per_pair_epe"]
-    assert "input scale 2" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "input scale 2" in out and "input scale auto" in out
     with pytest.raises(SystemExit) as e:
         ho.main(["--recipe", str(recipe), "--models", model, "--input-scale", "8"])
     assert e.value.code == 2 and "--input-scale" in capsys.readouterr().err

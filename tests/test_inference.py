@@ -167,7 +167,52 @@ def test_input_scale_divides_the_networks_disparity_by_the_factor():
     assert "input_scale" not in repr(StereoPredictor(model))
 
 
-@pytest.mark.parametrize("bad", [0, 0.1, 5, True, "2", None])
+def test_auto_input_scale_takes_the_upscaled_pass_only_where_both_passes_are_within_its_reach(monkeypatch):
+    model = SGStereoModel(SGConfig(backbone="gwcnet-g", max_disp=48))  # the upscaled pass reaches 48 / 1.5 = 32 px:
+    model.backbone = CheapBackbone(model.config)  # auto trusts it below 0.9 * 32 = 28.8 px
+    predictor = StereoPredictor(model, input_scale="auto", optimize=False)
+    assert predictor.input_scale == "auto" and "input_scale='auto'" in repr(predictor)
+    sizes = []
+
+    def fake(left, right):  # the pair's own pass answers 10 px on the left half and 40 px on the right half
+        h, w = left.shape[-2:]
+        sizes.append((h, w))
+        if (h, w) == (32, 48):
+            d = torch.full((1, h, w), 10.0)
+            d[..., w // 2:] = 40.0
+            return d, torch.full((1, h, w), 1.0)
+        d = torch.full((1, h, w), 1.5 * 11.0)  # the upscaled pass: 11 px once brought back, 31 px in the top two rows
+        d[:, :3] = 1.5 * 31.0
+        return d, torch.full((1, h, w), 1.5 * 2.0)
+
+    monkeypatch.setattr(predictor, "_infer_at_size", fake)
+    res = predictor.predict(*rand_pair(32, 48, seed=6))
+    assert sizes == [(32, 48), (48, 72)]
+    expected = np.full((32, 48), 11.0, dtype=np.float32)
+    expected[:, 24:] = 40.0  # beyond the upscaled reach: the pair's own pass
+    expected[:2, :24] = 10.0  # the upscaled pass beyond its reach: the pair's own pass
+    np.testing.assert_allclose(res.disparity, expected, atol=1e-3)
+    unc = np.where(expected == 11.0, 2.0, 1.0)
+    np.testing.assert_allclose(res.uncertainty, unc, atol=1e-3)
+
+    # nothing within the upscaled reach: the upscaled pass is not run at all
+    sizes.clear()
+    monkeypatch.setattr(predictor, "_infer_at_size", lambda l, r: (sizes.append(tuple(l.shape[-2:])) or
+                                                                   (torch.full((1, 32, 48), 40.0), torch.ones(1, 32, 48))))
+    np.testing.assert_allclose(predictor.predict(*rand_pair(32, 48, seed=6)).disparity, 40.0)
+    assert sizes == [(32, 48)]
+
+
+def test_auto_input_scale_runs_end_to_end_and_matches_its_two_passes(cheap):
+    left, right = rand_pair(40, 56, seed=7)
+    auto = StereoPredictor(cheap, input_scale="auto", optimize=False).predict(left, right).disparity
+    plain = StereoPredictor(cheap, optimize=False).predict(left, right).disparity
+    fine = StereoPredictor(cheap, input_scale=1.5, optimize=False).predict(left, right).disparity
+    limit = 0.9 * cheap.config.max_disp / 1.5
+    np.testing.assert_allclose(auto, np.where((plain <= limit) & (fine <= limit), fine, plain), atol=1e-5)
+
+
+@pytest.mark.parametrize("bad", [0, 0.1, 5, True, "2", None, "Auto"])
 def test_bad_input_scale_is_refused(cheap, bad):
     with pytest.raises(ValueError, match="input_scale"):
         StereoPredictor(cheap, input_scale=bad)

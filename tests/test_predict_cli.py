@@ -100,6 +100,7 @@ def test_model_directory_without_config(images, tmp_path):
         (["--model", "{model}", "--device", "nonsense"], ["--device nonsense"]),
         (["--model", "{model}", "--max-megapixels", "0"], ["--max-megapixels must be > 0"]),
         (["--model", "{model}", "--input-scale", "0"], ["--input-scale: input_scale must be a number between 0.25 and 4"]),
+        (["--model", "{model}", "--input-scale", "big"], ["--input-scale: input_scale must be a number", "or 'auto'"]),
     ],
 )
 def test_argument_errors_are_one_line(images, model_dir, extra, fragments):
@@ -121,6 +122,13 @@ def test_input_scale_reaches_the_predictor(images, model_dir, tmp_path):
     plain = StereoPredictor(str(model_dir)).predict(left, right).disparity
     np.testing.assert_allclose(pfm, scaled, atol=1e-4)
     assert np.abs(scaled - plain).max() > 1e-3  # the option changed the network's input
+
+    proc = run_predict(*images, "--model", model_dir, "--input-scale", "auto", "-o", tmp_path / "auto")
+    assert proc.returncode == 0, proc.stderr
+    pfm = read_pfm(tmp_path / "auto" / "l_disp.pfm")
+    pfm = pfm[0] if isinstance(pfm, tuple) else pfm
+    np.testing.assert_allclose(pfm, StereoPredictor(str(model_dir), input_scale="auto").predict(left, right).disparity,
+                               atol=1e-4)
 
 
 def test_missing_and_mismatched_inputs(images, model_dir, tmp_path):

@@ -156,6 +156,7 @@ def test_the_motorcycle_header_quotes_only_options_that_differ_from_the_benchmar
                                                 f"{defaults['threads'] + 1} --repeats 3 --bf16 --untuned-sgbm")
     # a report made with the predictor's input_scale says so (older reports have no such key: the default)
     assert ship.motorcycle_options(dict(base, input_scale=1.5)) == "python benchmarks/middlebury_motorcycle.py --input-scale 1.5"
+    assert ship.motorcycle_options(dict(base, input_scale="auto")) == "python benchmarks/middlebury_motorcycle.py --input-scale auto"
 
 
 def test_held_out_section_quotes_a_larger_held_out_set(ship):

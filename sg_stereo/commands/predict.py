@@ -70,9 +70,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--max-megapixels", type=float, default=None,
                    help="run big pairs in overlapping tiles of at most this many megapixels each (bounded memory; "
                         "e.g. 0.5 keeps GwcNet-g under about 2.5 GB at any image size)")
-    p.add_argument("--input-scale", type=float, default=1.0,
+    p.add_argument("--input-scale", default="1",
                    help="resize both images by this factor before the network and bring the disparity back (default 1; "
-                        "1.5 is more precise on the shipped model, at 2.4x the time, for disparities up to about 139 px)")
+                        "1.5 is more precise on the shipped model, at 2.4x the time, for disparities up to about 139 px); "
+                        "'auto': run the pair as it is and at 1.5, each pixel from the 1.5 pass where both put it within "
+                        "its reach (the whole range kept, at about 3.5x the time)")
     p.add_argument("--colormap", default="turbo", help="colour map of the coloured disparity (turbo, magma, ...)")
     p.add_argument("--max-color", type=float, default=None, help="disparity mapped to the last colour (default: 99th percentile per image)")
     g = p.add_argument_group("your own camera")
@@ -270,10 +272,10 @@ def load_predictor(args: argparse.Namespace):
     check_device(args.device)
     if args.max_megapixels is not None and not args.max_megapixels > 0:
         raise UsageError(f"--max-megapixels must be > 0, got {args.max_megapixels:g}")
-    from sg_stereo.inference.predictor import check_input_scale
+    from sg_stereo.inference.predictor import parse_input_scale
 
     try:
-        check_input_scale(args.input_scale)
+        args.input_scale = parse_input_scale(str(args.input_scale))
     except ValueError as exc:
         raise UsageError(f"--input-scale: {exc}") from None
     if Path(args.model).suffix.lower() == ".onnx":

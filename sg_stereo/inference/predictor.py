@@ -58,14 +58,40 @@ def _resolve_dtype(dtype: torch.dtype | str | None) -> torch.dtype | None:
 
 #: The factors ``StereoPredictor(input_scale=...)`` accepts (inclusive).
 INPUT_SCALE_RANGE = (0.25, 4.0)
+#: The factor ``input_scale="auto"`` upscales by: the one the shipped model's 96 px held-out set chose among 1.25,
+#: 1.5, 1.75 and 2 (``docs/learning_curves.md``, "Input upscaling").
+AUTO_SCALE = 1.5
+#: ``input_scale="auto"`` keeps the upscaled pass's disparity only where both passes put a pixel below this fraction
+#: of the upscaled pass's reach (``max_disp / AUTO_SCALE``); elsewhere the pair's own pass answers.
+AUTO_REACH_FRACTION = 0.9
 
 
-def check_input_scale(value) -> float:
-    """``value`` as a float if it is a number within :data:`INPUT_SCALE_RANGE`, else a ``ValueError`` naming it."""
+def check_input_scale(value) -> float | str:
+    """``value`` as a float if it is a number within :data:`INPUT_SCALE_RANGE`, ``"auto"`` as itself, else a
+    ``ValueError`` naming it."""
+    if isinstance(value, str) and value == "auto":
+        return value
     low, high = INPUT_SCALE_RANGE
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
-        raise ValueError(f"input_scale must be a number between {low:g} and {high:g}, got {value!r}")
+        raise ValueError(f"input_scale must be a number between {low:g} and {high:g} or 'auto', got {value!r}")
     return float(value)
+
+
+def parse_input_scale(text: str) -> float | str:
+    """A command line's ``--input-scale`` value (``"auto"`` or a number) through :func:`check_input_scale`."""
+    if text.strip() == "auto":
+        return "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"input_scale must be a number between {INPUT_SCALE_RANGE[0]:g} and "
+                         f"{INPUT_SCALE_RANGE[1]:g} or 'auto', got {text!r}") from None
+    return check_input_scale(value)
+
+
+def format_input_scale(value: float | str) -> str:
+    """``1.5`` -> ``"1.5"``, ``"auto"`` -> ``"auto"``: for tables and file names."""
+    return value if isinstance(value, str) else f"{value:g}"
 
 
 class StereoPredictor:
@@ -109,8 +135,12 @@ class StereoPredictor:
             and memory and lowers the largest disparity the model can reach to ``(max_disp + d_ext) / factor``;
             on the shipped model 1.5 cuts the 96 px held-out set's bad-2 from 16.8 to 14.9 % and Motorcycle's from
             13.1 to 9.7 %, at 2.4x the time and 2x the memory (``docs/learning_curves.md``, "Input upscaling").
-            :meth:`padded_size` and :meth:`tiles` describe the network input, i.e. the resized pair, and a
-            static-size ONNX export must match the resized size.
+            ``"auto"`` keeps the whole range and most of that precision: the pair runs as it is and upscaled by
+            :data:`AUTO_SCALE`, and each pixel takes the upscaled answer where both passes put it within
+            :data:`AUTO_REACH_FRACTION` of the upscaled pass's reach (``max_disp / AUTO_SCALE``), the pair's own
+            answer elsewhere (the two passes' cost added: about 3.5x the default's time at 500x741).
+            :meth:`padded_size` and :meth:`tiles` describe the network input, i.e. the resized pair (the pair
+            itself under ``"auto"``), and a static-size ONNX export must match the resized size.
 
     ``processor`` (a :class:`~sg_stereo.image_processing.StereoImageProcessor`, made from the model's
     config at construction) prepares the images. The model is run under ``torch.inference_mode`` in
@@ -129,7 +159,7 @@ class StereoPredictor:
         max_megapixels: float | None = None,
         tile_overlap: int = DEFAULT_OVERLAP,
         retain_heap: bool = True,
-        input_scale: float = 1.0,
+        input_scale: float | str = 1.0,
     ) -> None:
         self.input_scale = check_input_scale(input_scale)
         if backend not in BACKENDS:
@@ -268,14 +298,26 @@ class StereoPredictor:
         Returns:
             ``(disparity, uncertainty)``, float32 ``[B, H, W]`` on the CPU, cropped to ``H x W``.
         """
+        if self.input_scale == "auto":
+            return self._infer_auto(left, right)
         if self.input_scale != 1.0:
-            return self._infer_rescaled(left, right)
+            return self._infer_rescaled(left, right, self.input_scale)
         return self._infer_at_size(left, right)
 
-    def _infer_rescaled(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """:meth:`infer` with ``input_scale``: the pair resized by it, the maps resized back and divided by the
+    def _infer_auto(self, left: torch.Tensor, right: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`infer` with ``input_scale="auto"``: the pair's own pass, and the pass upscaled by
+        :data:`AUTO_SCALE` where both put the pixel within :data:`AUTO_REACH_FRACTION` of the upscaled reach."""
+        disp, unc = self._infer_at_size(left, right)
+        limit = AUTO_REACH_FRACTION * float(self.config.max_disp) / AUTO_SCALE
+        if not bool((disp <= limit).any()):  # nothing the upscaled pass could reach: skip it
+            return disp, unc
+        fine_disp, fine_unc = self._infer_rescaled(left, right, AUTO_SCALE)
+        fine = (disp <= limit) & (fine_disp <= limit)
+        return torch.where(fine, fine_disp, disp), torch.where(fine, fine_unc, unc)
+
+    def _infer_rescaled(self, left: torch.Tensor, right: torch.Tensor, s: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`infer` at input scale ``s``: the pair resized by it, the maps resized back and divided by the
         horizontal factor the network actually saw (``round(W * s) / W``, which differs from ``s`` on narrow images)."""
-        s = self.input_scale
         height, width = left.shape[-2:]
         size = (max(1, round(height * s)), max(1, round(width * s)))
         mode = dict(mode="bicubic", align_corners=False) if s > 1 else dict(mode="area")
@@ -461,7 +503,8 @@ class StereoPredictor:
         return (
             f"StereoPredictor(backbone={self.config.backbone!r}, device={self.device}, dtype={self.dtype}, "
             f"batch_size={self.batch_size}, padding_mode={self.padding_mode!r}"
-            + (f", input_scale={self.input_scale:g})" if self.input_scale != 1.0 else ")")
+            + (f", input_scale={self.input_scale!r})" if self.input_scale == "auto" else
+               f", input_scale={self.input_scale:g})" if self.input_scale != 1.0 else ")")
         )
 
 
@@ -475,7 +518,7 @@ def predict(
     batch_size: int = 1,
     padding_mode: str = "replicate", backend: str = "torch", optimize: bool = True,
     max_megapixels: float | None = None,
-    input_scale: float = 1.0,
+    input_scale: float | str = 1.0,
     **options: Any,
 ) -> PredictionResult | list[PredictionResult]:
     """One-off prediction: ``StereoPredictor(model, device, dtype, batch_size, padding_mode, backend, optimize,
