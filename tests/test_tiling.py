@@ -52,20 +52,25 @@ def test_blending_is_exact_for_a_pixelwise_network():
 
 
 def test_the_shipped_model_tiled_stays_close_to_one_pass():
-    """Measured on this pair with the shipped model: one pass EPE 3.73 px, tiles 3.52 px; mean |difference| 0.39 px on
-    the visible pixels. Occluded pixels have no match in the right view, so what a network guesses there depends on
-    the context a tile gives it (0.64 px over all pixels): the comparison is on the visible ones."""
-    pair = render_pair(192, 576, 90, seed=3)
-    whole = StereoPredictor().predict(pair.left, pair.right)
-    tiled_predictor = StereoPredictor(max_megapixels=0.06, tile_overlap=32)
-    assert len(tiled_predictor.tiles(192, 576)) > 1
-    tiled = tiled_predictor.predict(pair.left, pair.right)
-    visible = ~pair.occlusion
-    epe_whole = np.abs(whole.disparity - pair.disparity)[visible].mean()
-    epe_tiled = np.abs(tiled.disparity - pair.disparity)[visible].mean()
-    assert abs(epe_tiled - epe_whole) < 0.3, (epe_whole, epe_tiled)
-    assert np.abs(tiled.disparity - whole.disparity)[visible].mean() < 0.5
-    assert np.isfinite(tiled.uncertainty).all() and tiled.disparity.shape == (192, 576)
+    """Measured on three pairs with the shipped model, on their visible pixels: one pass EPE 3.92 / 3.74 / 2.57 px,
+    tiles 3.59 / 3.70 / 2.45 px; mean |difference| 0.49 / 0.10 / 0.29 px. Occluded pixels have no match in the right
+    view, so what a network guesses there depends on the context a tile gives it (0.88 / 0.19 / 0.33 px over all
+    pixels): the comparison is on the visible ones. Tiles may do better than one pass (their context differs); they
+    must not do worse."""
+    differences = []
+    for seed in (3, 4, 5):
+        pair = render_pair(192, 576, 90, seed=seed)
+        whole = StereoPredictor().predict(pair.left, pair.right)
+        tiled_predictor = StereoPredictor(max_megapixels=0.06, tile_overlap=32)
+        assert len(tiled_predictor.tiles(192, 576)) > 1
+        tiled = tiled_predictor.predict(pair.left, pair.right)
+        visible = ~pair.occlusion
+        epe_whole = np.abs(whole.disparity - pair.disparity)[visible].mean()
+        epe_tiled = np.abs(tiled.disparity - pair.disparity)[visible].mean()
+        assert epe_tiled < epe_whole + 0.3, (seed, epe_whole, epe_tiled)
+        differences.append(np.abs(tiled.disparity - whole.disparity)[visible].mean())
+        assert np.isfinite(tiled.uncertainty).all() and tiled.disparity.shape == (192, 576)
+    assert np.mean(differences) < 0.4, differences
 
 
 def test_bad_tiling_options():

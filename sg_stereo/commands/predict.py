@@ -72,7 +72,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         "e.g. 0.5 keeps GwcNet-g under about 2.5 GB at any image size)")
     p.add_argument("--input-scale", default="1",
                    help="resize both images by this factor before the network and bring the disparity back (default 1; "
-                        "1.5 is more precise on the shipped model, at 2.4x the time, for disparities up to about 139 px); "
+                        "1.5 is more precise on the shipped model, at about 2x the time, for disparities up to about 139 px); "
                         "'auto': run the pair as it is and at 1.5, each pixel from the 1.5 pass where both put it within "
                         "its reach (the whole range kept, at about 3.5x the time)")
     p.add_argument("--colormap", default="turbo", help="colour map of the coloured disparity (turbo, magma, ...)")

@@ -133,8 +133,8 @@ class StereoPredictor:
             network, and bring the disparity and uncertainty back to the input size (bilinear, divided by the
             factor). ``1`` (default) runs the images as they are. A factor above 1 costs about its square in time
             and memory and lowers the largest disparity the model can reach to ``(max_disp + d_ext) / factor``;
-            on the shipped model 1.5 cuts the 96 px held-out set's bad-2 from 16.8 to 14.9 % and Motorcycle's from
-            13.1 to 9.7 %, at 2.4x the time and 2x the memory (``docs/learning_curves.md``, "Input upscaling").
+            on the shipped model 1.5 cuts the 96 px held-out set's bad-2 from 13.0 to 11.1 % and Motorcycle's from
+            12.8 to 8.5 %, at about 2x the time and memory (``docs/learning_curves.md``, "Input upscaling").
             ``"auto"`` keeps the whole range and most of that precision: the pair runs as it is and upscaled by
             :data:`AUTO_SCALE`, and each pixel takes the upscaled answer where both passes put it within
             :data:`AUTO_REACH_FRACTION` of the upscaled pass's reach (``max_disp / AUTO_SCALE``), the pair's own
