@@ -281,7 +281,8 @@ class TrainingArguments:
     channels_last: bool = field(default=False, metadata=_help(
         "store the convolutions channels-last during training: same results up to float rounding; "
         "benchmarks/training_speed.py measures 0.84x the step time for MSNet2D at 64x128, batch 4, but 1.07x for "
-        "GwcNet-g at 256x512, so it is off by default"))
+        "GwcNet-g at 256x512, so it is off by default; on a 2-core AMD EPYC with only AVX2 it makes "
+        "GwcNet-g's step 1.2-1.47x faster (docs/performance.md), so name it there"))
     threads: Optional[int] = field(default=None, metadata=_help("torch intra-op threads for this run (the previous count is restored when it ends)"))
     detect_anomaly: bool = field(default=False, metadata=_help(
         "torch.autograd.set_detect_anomaly and a finite-loss check on every step (slow: one host sync per step)"))
